@@ -2,8 +2,11 @@
 
 Peer → robot: `heartbeat` (the peer is alive; `t_us` its clock) and `estop` (the operator's
 stop button: every arm disengages until its pedal is released). Robot → peer: `hello` (the
-mode and the arm names, on connect), `status` (each arm's guard mode, its reason and its count of
-protective stops, at 2 Hz), `heartbeat` and `error` (a line for the operator's screen).
+mode and the arm names, on connect), `status` (each arm's guard mode, its reason, its count of
+protective stops and how late its leader samples arrive, at 2 Hz), `heartbeat` (the answer to
+each of the peer's: `echo_us` is the peer's `t_us`, so the peer gets the round trip and the
+robot's clock, which turns a frame's stamp into its age) and `error` (a line for the
+operator's screen).
 Anything else, or a malformed object, raises `MessageError` (from `drivers.channel_messages`).
 """
 
@@ -26,6 +29,9 @@ class _Event(BaseModel):
 class Heartbeat(_Event):
     type: Literal["heartbeat"] = "heartbeat"
     t_us: int = Field(ge=0)
+    """The sender's clock [µs]; the robot's is its `time.monotonic()`."""
+    echo_us: int | None = Field(default=None, ge=0)
+    """In the robot's answer: the `t_us` of the heartbeat it answers."""
 
 
 class EStop(_Event):
@@ -37,9 +43,8 @@ class Hello(_Event):
     mode: str
     arms: list[str]
     role: Literal["operator", "viewer"]
-    video_epoch_us: int
-    """The robot's `time.monotonic()` [µs] at video pts 0: a frame's capture time is
-    `video_epoch_us + pts / 90` µs on the robot's clock."""
+    virtual_leader: bool = False
+    """The robot is simulated: the viewer page may offer its virtual leader to an operator."""
 
 
 class ArmStatus(BaseModel):
@@ -47,6 +52,9 @@ class ArmStatus(BaseModel):
     mode: str
     reason: str
     estops: int = Field(ge=0)
+    leader_delay_ms: float | None = None
+    """How much later than the fastest recent delivery the newest leader sample arrived; None
+    before the first."""
 
 
 class Status(_Event):

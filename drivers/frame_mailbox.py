@@ -1,9 +1,13 @@
-"""A one-slot mailbox of camera frames, filled from any thread, awaited on the event loop."""
+"""A one-slot mailbox of camera frames, filled from any thread, awaited on the event loop.
+
+Every camera hands its frames over here, so this is where each frame gets its capture-time
+stamp (`drivers.frame_stamp`), the one place for all of them."""
 
 from __future__ import annotations
 
 import asyncio
 
+from drivers import frame_stamp
 from drivers.base import CameraFrame
 
 
@@ -17,7 +21,8 @@ class FrameMailbox:
         self._changed = asyncio.Event()
 
     def put(self, frame: CameraFrame) -> None:
-        """From the event loop's thread."""
+        """From the event loop's thread; stamps `frame`'s image in place."""
+        frame_stamp.draw(frame.image, frame.captured_s)
         self._frame = frame
         self._changed.set()
 

@@ -5,9 +5,14 @@ The operator bridge sends both arms' samples on the `leader` data channel
 one is counted and dropped, an old or repeated one (the channel is unordered) is dropped by the
 sequence gate, a good one becomes each arm's newest sample, stamped with the robot's clock at
 arrival. The guard ages samples by that stamp, so when messages stop (operator gone, link down,
-blackout) the arms' samples go stale after `leader_timeout_s` and the guard stops the arms;
-samples that come back late are no older than their arrival, but the gate refuses anything
-older than what was already used, so a backlog is never replayed.
+blackout) the arms' samples go stale after `leader_timeout_s` and the guard stops the arms.
+
+A message can also arrive late and still be the newest: aiortc sends what was queued before an
+outage after it ends, and a relay may hold packets. Arrival alone would make it look fresh, so
+each message's delay is measured too: the two clocks are not synchronised, but arrival minus the
+sender's `sent_us` is the one-way delay plus a constant offset, and its minimum over the last
+`WINDOW_S`–2·`WINDOW_S` is the fastest delivery seen. A message later than that by more than
+`max_delay_s` is counted as late and dropped, so a backlog is never replayed.
 """
 
 from __future__ import annotations
@@ -22,6 +27,10 @@ from drivers.channel_messages import MessageError, SequenceGate, decode_leader
 from sparkd.clock import Clock
 
 log = logging.getLogger(__name__)
+
+WINDOW_S = 10.0
+"""How long a fastest delivery stays the baseline; clock drift between the hosts (≤ 100 ppm)
+moves it by at most 2 ms in two windows."""
 
 
 class RemoteLeader:
@@ -43,13 +52,25 @@ class RemoteLeader:
 class RemoteLeaders:
     """Both remote leader arms, fed by the `leader` channel of the current operator."""
 
-    def __init__(self, clock: Clock, arms: tuple[str, ...] = ("left", "right")) -> None:
+    def __init__(
+        self, clock: Clock, arms: tuple[str, ...] = ("left", "right"), max_delay_s: float = 0.05
+    ) -> None:
         self.clock = clock
         self.arms = {name: RemoteLeader(self, name) for name in arms}
+        self.max_delay_s = max_delay_s
         self.gate = SequenceGate()
         self.bad_messages = 0
         self.received = 0
+        self.late = 0
+        """Messages dropped because they came more than `max_delay_s` after their time."""
+        self.delay_s: float | None = None
+        """The newest accepted message's delay over the fastest delivery [s]."""
+        self.worst_delay_s = 0.0
+        """The largest delay of any accepted message [s]."""
         self.estops = 0
+        self._fastest = (float("inf"), float("inf"))
+        """The smallest arrival − sent [s] in the previous and the current window."""
+        self._window_end = float("-inf")
         self._latched: set[str] = set()
         """Arms held disengaged by an e-stop until their pedal is seen released."""
 
@@ -66,9 +87,15 @@ class RemoteLeaders:
                 log.warning("leader channel: dropped a bad message (%d so far): %s",
                             self.bad_messages, e)  # fmt: skip
             return
+        delay = self._delay(now, message.sent_us * 1e-6)
+        if delay > self.max_delay_s:
+            self.late += 1
+            return
         if not self.gate.accept(message.seq):
             return
         self.received += 1
+        self.delay_s = delay
+        self.worst_delay_s = max(self.worst_delay_s, delay)
         for name, arm in message.arms.items():
             view = self.arms.get(name)
             if view is None:
@@ -85,6 +112,17 @@ class RemoteLeaders:
                 errors=arm.errors,
             )
 
+    def _delay(self, arrived_s: float, sent_s: float) -> float:
+        """How much later than the fastest recent delivery a message sent at `sent_s` (the
+        sender's clock) arrived at `arrived_s` (ours)."""
+        offset = arrived_s - sent_s
+        previous, current = self._fastest
+        if arrived_s >= self._window_end:
+            previous, current = current, float("inf")
+            self._window_end = arrived_s + WINDOW_S
+        self._fastest = (previous, min(current, offset))
+        return offset - min(self._fastest)
+
     def estop(self) -> None:
         """The operator's stop button: every arm reads its pedal as up (so the guard stops it)
         until the operator's pedal is really released; only a new press engages again."""
@@ -95,5 +133,9 @@ class RemoteLeaders:
                 view.sample = dataclasses.replace(view.sample, pedal=False)
 
     def restart(self) -> None:
-        """A new operator connection: its sequence starts afresh; old samples stay (and age)."""
+        """A new operator connection: its sequence and clock start afresh; old samples stay
+        (and age)."""
         self.gate = SequenceGate()
+        self._fastest = (float("inf"), float("inf"))
+        self._window_end = float("-inf")
+        self.delay_s = None

@@ -130,7 +130,9 @@ def _sources(
         return leaders, gloves, [*services, *glove_services], None
     if args.leader is not None or args.glove is not None:
         raise ConfigError(f"--mode {mode.value} takes leaders and gloves from the operator")
-    remote = RemoteSide(setup.remote, clock, [m.name for m in setup.scene.arms], mode.value)
+    arms = [m.name for m in setup.scene.arms]
+    virtual = args.backend == "sim"  # only a simulated robot offers the page's sliders
+    remote = RemoteSide(setup.remote, clock, arms, mode.value, virtual_leader=virtual)
     gloves = remote.gloves if mode.glove else {}
     return dict(remote.leaders.arms), dict(gloves), [remote.run], remote
 
@@ -188,7 +190,9 @@ async def _operator(args: argparse.Namespace) -> None:
     clock = RealClock()
     leaders, services = make_leaders(args.leader, setup, clock, _calibration_path(args))
     gloves, glove_services = make_gloves(args.glove, setup, clock)
-    bridge = OperatorBridge(args.robot, read_token(args.token_file), leaders, gloves, clock)
+    bridge = OperatorBridge(
+        args.robot, read_token(args.token_file), leaders, gloves, clock, params=setup.remote
+    )
     tasks = [asyncio.create_task(s()) for s in (*services, *glove_services, bridge.run)]
     with contextlib.suppress(TimeoutError):
         await asyncio.wait_for(stop_on_signals().wait(), args.duration)

@@ -61,8 +61,12 @@ class OperatorBridge:
         rate_hz: float = 500.0,
         link_timeout_s: float = 1.0,
         backoff_s: tuple[float, float] = (0.5, 5.0),
+        params: RemoteParams | None = None,
     ) -> None:
+        """`params`: the operator's `[remote]` table, for its ICE servers and transport policy
+        (the robot's own may differ: each end reaches the TURN server its own way)."""
         self.url, self.token = url.rstrip("/"), token
+        self.params = params if params is not None else RemoteParams()
         self.leaders, self.gloves, self.clock = leaders, gloves, clock
         self.rate_hz, self.link_timeout_s, self.backoff_s = rate_hz, link_timeout_s, backoff_s
         self.state = LinkState.DOWN
@@ -99,7 +103,7 @@ class OperatorBridge:
 
     async def _session(self) -> None:
         self.state = LinkState.CONNECTING
-        pc = peer_connection(RemoteParams())
+        pc = peer_connection(self.params)
         channels = open_channels(pc)
         opened = asyncio.Event()
         channels["leader"].on("open", opened.set)

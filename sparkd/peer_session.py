@@ -3,7 +3,7 @@
 - `leader` (id 0; unordered, no retransmits): operator → robot, both leader arms' samples;
 - `haptics` (id 1; unordered, no retransmits): robot → peer, glove levels and the wrench;
 - `events` (id 2; reliable, ordered): JSON events both ways (engage, e-stop, mode, errors,
-  heartbeat).
+  heartbeat; each of the peer's heartbeats is answered with the robot's clock).
 
 The channels are negotiated out of band (fixed ids on both ends) so no open handshake delays
 them. A viewer's session receives haptics and events but anything it sends on `leader` is
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import time
 from collections.abc import Callable
 
 from aiortc import (
@@ -21,6 +22,7 @@ from aiortc import (
     RTCConfiguration,
     RTCDataChannel,
     RTCIceServer,
+    RTCIceTransportPolicy,
     RTCPeerConnection,
 )
 
@@ -52,12 +54,14 @@ def open_channels(pc: RTCPeerConnection) -> dict[str, RTCDataChannel]:
 
 def peer_connection(params: RemoteParams) -> RTCPeerConnection:
     """A connection with the configured ICE servers only (aiortc's default is Google's public
-    STUN server, which a LAN without internet waits 5 s for)."""
+    STUN server, which a LAN without internet waits 5 s for) and the configured transport
+    policy."""
     servers = [
         RTCIceServer(urls=s.urls, username=s.username, credential=s.credential)
         for s in params.ice_servers
     ]
-    return RTCPeerConnection(RTCConfiguration(iceServers=servers))
+    policy = RTCIceTransportPolicy(params.ice_transport_policy)
+    return RTCPeerConnection(RTCConfiguration(iceServers=servers, iceTransportPolicy=policy))
 
 
 class PeerSession:
@@ -105,6 +109,8 @@ class PeerSession:
             return
         if isinstance(event, Heartbeat):
             self.last_heartbeat_us = event.t_us
+            now_us = time.monotonic_ns() // 1000
+            self.send_event(Heartbeat(t_us=now_us, echo_us=event.t_us))
         elif self.role is Role.VIEWER:
             self._refuse(data)
             return

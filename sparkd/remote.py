@@ -35,13 +35,16 @@ class RemoteSide:
         arms: list[str],
         mode: str,
         camera: Camera | None = None,
+        virtual_leader: bool = False,
     ) -> None:
+        """`virtual_leader`: the robot is simulated, so the viewer page may offer an operator
+        its sliders."""
         self.mode = mode
         self.arms = arms
-        self.epoch_s = time.monotonic()
-        self.leaders = RemoteLeaders(clock, tuple(arms))
+        self.virtual_leader = virtual_leader
+        self.leaders = RemoteLeaders(clock, tuple(arms), params.max_leader_delay_s)
         self.gloves = {name: RemoteGlove() for name in arms}
-        self.signalling = Signalling(params, self.leaders, self.on_event, camera, self.epoch_s)
+        self.signalling = Signalling(params, self.leaders, self.on_event, camera)
         self._greeted: set[PeerSession] = set()
         self.haptics_sent = 0
         self.haptics_skipped = 0
@@ -78,19 +81,21 @@ class RemoteSide:
     def status_tick(self, controls: dict[str, ArmControl]) -> None:
         """Each arm's guard mode and protective stops to every peer (and a hello to new ones)."""
         arms = {}
+        delay_ms = None if self.leaders.delay_s is None else self.leaders.delay_s * 1e3
         for name, control in controls.items():
             last = control.telemetry.last
             arms[name] = ArmStatus(
                 mode=control.guard.mode.value,
                 reason="" if last is None else last.reason,
                 estops=control.guard.protective_stops,
+                leader_delay_ms=delay_ms,
             )
         status = Status(arms=arms)
         for session in list(self.signalling.sessions):
             if session not in self._greeted and session.channels["events"].readyState == "open":
                 hello = Hello(
                     mode=self.mode, arms=self.arms, role=session.role.value,
-                    video_epoch_us=round(self.epoch_s * 1e6),
+                    virtual_leader=self.virtual_leader,
                 )  # fmt: skip
                 session.send_event(hello)
                 self._greeted.add(session)

@@ -39,6 +39,13 @@ class RemoteParams(BaseModel):
     ice_servers: list[IceServer] = []
     """STUN/TURN for the peers; none by default (a LAN, or loopback, needs none). A remote
     leader goes stale after the guard's `leader_timeout_s` like any other."""
+    ice_transport_policy: Literal["all", "relay"] = "all"
+    """Which candidates the peers may use: `all`, or `relay` = only TURN candidates (every
+    packet goes through the TURN server of `ice_servers`, e.g. when the networks between
+    operator and robot allow nothing else, or the robot must not reveal its addresses)."""
+    max_leader_delay_s: float = Field(default=0.05, gt=0)
+    """A leader message that arrives this much later than the fastest recent one is dropped as
+    stale (a backlog after an outage, a packet held in a queue) [s]."""
     codec: Literal["VP8", "H264"] = "VP8"
     """The video codec peers receive."""
     camera: Literal["scene", "test-pattern"] = "scene"
@@ -59,6 +66,9 @@ class RemoteParams(BaseModel):
         )
         if not loopback and (self.operator_token_file is None or self.viewer_token_file is None):
             raise ValueError(f"binding {self.host} (not loopback) needs both token files")
+        turn = any(u.startswith(("turn:", "turns:")) for s in self.ice_servers for u in s.urls)
+        if self.ice_transport_policy == "relay" and not turn:
+            raise ValueError("ice_transport_policy 'relay' needs a turn: server in ice_servers")
         return self
 
 

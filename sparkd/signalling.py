@@ -63,16 +63,13 @@ class Signalling:
         leaders: RemoteLeaders,
         on_event: Callable[[PeerSession, Event], None] = lambda session, event: None,
         camera: Camera | None = None,
-        epoch_s: float = 0.0,
     ) -> None:
         """`on_event`: what to do with each peer's accepted events (heartbeats, an operator's
-        e-stop); `camera`: the video every peer that asks for it gets, its frames stamped from
-        `epoch_s` (`time.monotonic()`)."""
+        e-stop); `camera`: the video every peer that asks for it gets."""
         self.params = params
         self.leaders = leaders
         self.on_event = on_event
         self.camera = camera
-        self.epoch_s = epoch_s
         self.tokens = {
             Role.OPERATOR: read_token(params.operator_token_file),
             Role.VIEWER: read_token(params.viewer_token_file),
@@ -164,7 +161,7 @@ class Signalling:
         only the preferred codec (aiortc negotiates codecs while applying the offer)."""
         if self.camera is None or "\nm=video " not in sdp:
             return
-        session.video = CameraTrack(self.camera, self.epoch_s)
+        session.video = CameraTrack(self.camera)
         transceiver = session.pc.addTransceiver(session.video, direction="sendonly")
         prefer_codec(transceiver, self.params.codec)
 

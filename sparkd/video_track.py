@@ -2,8 +2,9 @@
 
 aiortc pulls one frame per encode and never drops frames by itself, so the track asks the
 camera for the newest frame each time (a camera keeps one, never a queue). The frame's
-presentation time is its capture time on the 90 kHz clock from `epoch_s` (the robot's
-`time.monotonic()` at pts 0, announced to peers), so both ends can measure the video's age.
+presentation time is its capture time on the 90 kHz clock from the track's start, so the
+encoder paces by real time; a receiver rebases RTP times to its first frame, so peers read a
+frame's capture time from its pixel stamp (`drivers.frame_stamp`) instead.
 """
 
 from __future__ import annotations
@@ -26,12 +27,12 @@ class CameraTrack(MediaStreamTrack):
 
     kind = "video"
 
-    def __init__(self, camera: Camera, epoch_s: float) -> None:
+    def __init__(self, camera: Camera) -> None:
         super().__init__()
         self.camera = camera
-        self.epoch_s = epoch_s
+        self.epoch_s = time.monotonic()
         self.sent = 0
-        self._last_s = epoch_s
+        self._last_s = self.epoch_s
 
     async def recv(self) -> VideoFrame:
         frame = await self.camera.next_frame(self._last_s)
@@ -50,8 +51,3 @@ def prefer_codec(transceiver: RTCRtpTransceiver, codec: str) -> None:
     if not codecs:
         raise ValueError(f"aiortc cannot send {codec}")
     transceiver.setCodecPreferences(codecs)
-
-
-def capture_age_s(pts: int, epoch_s: float) -> float:
-    """How long ago a frame with `pts` was captured, on a host sharing the robot's clock."""
-    return time.monotonic() - (epoch_s + pts / CLOCK_RATE)

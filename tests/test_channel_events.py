@@ -20,9 +20,10 @@ from drivers.channel_messages import MessageError
     "event",
     [
         Heartbeat(t_us=12),
+        Heartbeat(t_us=30, echo_us=12),
         EStop(),
-        Hello(mode="remote-fgc", arms=["left", "right"], role="viewer", video_epoch_us=5),
-        Status(arms={"left": ArmStatus(mode="engaged", reason="", estops=2)}),
+        Hello(mode="remote-fgc", arms=["left", "right"], role="viewer", virtual_leader=True),
+        Status(arms={"left": ArmStatus(mode="engaged", reason="", estops=2, leader_delay_ms=1)}),
     ],
 )
 def test_events_round_trip(event: object) -> None:

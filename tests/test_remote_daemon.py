@@ -66,7 +66,9 @@ async def test_an_operator_peer_drives_the_arms_and_silence_stops_them(setup: Se
                                       seq > 25, LeaderError.NONE, seq * 2000)
                 for name, q in start.items()
             }  # fmt: skip
-            channels["leader"].send(encode_leader(LeaderMessage(seq, seq * 2000, arms)))
+            channels["leader"].send(
+                encode_leader(LeaderMessage(seq, time.monotonic_ns() // 1000, arms))
+            )
             last_sent = time.perf_counter()
 
         operator = asyncio.create_task(Loop("operator", 0.002, send, clock).run())
@@ -113,7 +115,8 @@ async def test_the_operators_estop_holds_the_arms_until_the_pedal_comes_up(setup
                                       LeaderError.NONE, seq[0])
                 for name, q in start.items()
             }  # fmt: skip
-            channels["leader"].send(encode_leader(LeaderMessage(seq[0], 0, arms)))
+            sent_us = time.monotonic_ns() // 1000
+            channels["leader"].send(encode_leader(LeaderMessage(seq[0], sent_us, arms)))
 
         operator = asyncio.create_task(Loop("operator", 0.002, send, clock).run())
         await until(lambda: remote.leaders.received > 10, 2.0, "the pedal seen up")

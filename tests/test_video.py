@@ -6,11 +6,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
+import time
 
 import mujoco
 import numpy as np
 import pytest
 
+from drivers import frame_stamp
 from drivers.remote_leader import RemoteLeaders
 from drivers.test_pattern_camera import TestPatternCamera
 from sim.scene_camera import SceneCamera
@@ -19,7 +21,6 @@ from sparkd.clock import RealClock
 from sparkd.config import Setup
 from sparkd.remote_params import RemoteParams
 from sparkd.signalling import Signalling
-from sparkd.video_track import capture_age_s
 from tests.test_signalling import connect
 
 
@@ -33,9 +34,8 @@ def frame_number(image: np.ndarray, size: int) -> int:
 async def test_a_peer_receives_advancing_fresh_frames(codec: str) -> None:
     camera = TestPatternCamera(640, 480, 30.0)
     drawing = asyncio.create_task(camera.run())
-    epoch = asyncio.get_running_loop().time()  # the same clock as time.monotonic()
     params = RemoteParams(port=18095 + (codec == "H264"), codec=codec)  # type: ignore[arg-type]
-    signalling = Signalling(params, RemoteLeaders(RealClock()), camera=camera, epoch_s=epoch)
+    signalling = Signalling(params, RemoteLeaders(RealClock()), camera=camera)
     await signalling.start()
     try:
         tracks: list = []
@@ -44,8 +44,12 @@ async def test_a_peer_receives_advancing_fresh_frames(codec: str) -> None:
         numbers, ages = [], []
         for _ in range(30):
             frame = await asyncio.wait_for(tracks[0].recv(), 5.0)
-            ages.append(capture_age_s(frame.pts, epoch))
-            numbers.append(frame_number(frame.to_ndarray(format="rgb24"), 480 // 12))
+            now = time.monotonic()  # this peer shares the robot's clock
+            image = frame.to_ndarray(format="rgb24")
+            stamp = frame_stamp.read(image)
+            assert stamp is not None  # the capture time survived the codec
+            ages.append(frame_stamp.age_s(stamp, now))
+            numbers.append(frame_number(image, 480 // 12))
         session = next(iter(signalling.sessions))
         answer = session.pc.localDescription.sdp
         await pc.close()
