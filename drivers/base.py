@@ -166,3 +166,7 @@ class Camera(Protocol):
     async def next_frame(self, after_s: float) -> CameraFrame:
         """The newest frame captured after `after_s`, waiting for one if there is none yet."""
         ...
+
+    async def run(self) -> None:
+        """Capture until cancelled (the daemon runs it as a service)."""
+        ...

@@ -10,6 +10,8 @@ import logging
 import sys
 from pathlib import Path
 
+from drivers.av_camera import AvCamera, CameraError
+from drivers.base import Camera
 from drivers.test_pattern_camera import TestPatternCamera
 from sim.scene_camera import SceneCamera
 from sparkd.calibrate import run_calibration
@@ -137,12 +139,19 @@ def _sources(
     return dict(remote.leaders.arms), dict(gloves), [remote.run], remote
 
 
-def _camera(setup: Setup, daemon: Daemon) -> SceneCamera | TestPatternCamera:
+def _camera(setup: Setup, daemon: Daemon) -> Camera:
     """The remote modes' video source, `[remote] camera`."""
     width, height = setup.remote.video_size
     fps = setup.remote.video_fps
     if setup.remote.camera == "test-pattern":
         return TestPatternCamera(width, height, fps)
+    if setup.remote.camera == "v4l2":
+        options = {"video_size": f"{width}x{height}", "framerate": f"{fps:g}",
+                   "input_format": setup.remote.camera_input_format}  # fmt: skip
+        try:
+            return AvCamera(setup.remote.camera_device, "v4l2", options, (width, height))
+        except CameraError as e:
+            raise ConfigError(f"[remote] camera_device: {e}") from None
     if daemon.world is None:
         raise ConfigError('[remote] camera = "scene" needs --backend sim; use "test-pattern"')
     return SceneCamera(setup.robot, setup.scene, daemon.world.data, "front", (width, height), fps)
