@@ -17,7 +17,7 @@ from sim.scene_camera import SceneCamera
 from sparkd.calibrate import run_calibration
 from sparkd.clock import Clock, RealClock, SimClock
 from sparkd.config import ConfigError, ForceConfig, Setup, load_setup, validate
-from sparkd.daemon import Daemon, build_sim, build_ur, open_ur_arms, report
+from sparkd.daemon import Daemon, ServiceFailed, build_sim, build_ur, open_ur_arms, report
 from sparkd.emulators import run_emulators
 from sparkd.leaders import make_gloves, make_leaders
 from sparkd.modes import Mode
@@ -268,6 +268,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"sparkd: error: {e}", file=sys.stderr)
         return 2
+    except ServiceFailed as e:
+        print(f"sparkd: error: {e} (the arms were stopped first)", file=sys.stderr)
+        return 2 if isinstance(e.cause, ConfigError) else 1
     return 0
 
 

@@ -36,6 +36,15 @@ from sparkd.telemetry import ArmTelemetry
 log = logging.getLogger(__name__)
 
 
+class ServiceFailed(RuntimeError):
+    """A service of the daemon failed; the arms were brought to rest first."""
+
+    def __init__(self, cause: BaseException) -> None:
+        named = isinstance(cause, ConfigError)  # its message names the setting already
+        super().__init__(str(cause) if named else f"{type(cause).__name__}: {cause}")
+        self.cause = cause
+
+
 class Daemon:
     """Runs the control loop over a set of arms, and the world loop when the arms are simulated."""
 
@@ -71,6 +80,10 @@ class Daemon:
         self.services = services
         self.closers = closers
         self._tasks: list[asyncio.Task[None]] = []
+        self.failure: BaseException | None = None
+        """The first service that failed (a server that could not start, say): the daemon
+        stops the arms and `run` raises it."""
+        self._failed = asyncio.Event()
         self.run_ticks = 0
         """Control ticks until the run's end, before the shutdown's deceleration."""
         self._follower_error = ""
@@ -107,7 +120,16 @@ class Daemon:
         stalls the loop for tens of milliseconds."""
         gc.freeze()
         self._tasks = [asyncio.create_task(service()) for service in self.services]
+        for task in self._tasks:
+            task.add_done_callback(self._service_done)
         self._tasks += [asyncio.create_task(loop.run(), name=loop.name) for loop in self.loops]
+
+    def _service_done(self, task: asyncio.Task[None]) -> None:
+        if task.cancelled() or task.exception() is None or self.failure is not None:
+            return
+        self.failure = task.exception()
+        log.error("a service failed, stopping: %s", self.failure)
+        self._failed.set()
 
     def request_recover(self, arm: str) -> asyncio.Task[None]:
         """Unlock `arm`'s protective stop; it moves again only after a new pedal press."""
@@ -148,9 +170,13 @@ class Daemon:
             await self.clock.run_until(self.clock.now() + duration_s)
         else:
             stop = stop or asyncio.Event()
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), duration_s)
+            waits = [asyncio.create_task(e.wait()) for e in (stop, self._failed)]
+            await asyncio.wait(waits, timeout=duration_s, return_when=asyncio.FIRST_COMPLETED)
+            for wait in waits:
+                wait.cancel()
         await self.shutdown()
+        if self.failure is not None:
+            raise ServiceFailed(self.failure) from self.failure
 
 
 def build_sim(

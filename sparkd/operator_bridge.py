@@ -15,6 +15,7 @@ import asyncio
 import contextlib
 import enum
 import logging
+import ssl
 import time
 
 import aiohttp
@@ -33,6 +34,7 @@ from drivers.channel_messages import (
     encode_leader,
 )
 from sparkd.clock import Clock
+from sparkd.config import ConfigError
 from sparkd.loop import Loop
 from sparkd.peer_session import open_channels, peer_connection
 from sparkd.remote_params import RemoteParams
@@ -67,6 +69,12 @@ class OperatorBridge:
         (the robot's own may differ: each end reaches the TURN server its own way)."""
         self.url, self.token = url.rstrip("/"), token
         self.params = params if params is not None else RemoteParams()
+        # The robot's certificate is always verified on an https URL: the signalling carries
+        # the DTLS fingerprints, so it is all that authenticates the robot.
+        try:
+            self._tls = ssl.create_default_context(cafile=self.params.tls_ca_file)
+        except (OSError, ssl.SSLError) as e:
+            raise ConfigError(f"[remote] tls_ca_file {self.params.tls_ca_file}: {e}") from None
         self.leaders, self.gloves, self.clock = leaders, gloves, clock
         self.rate_hz, self.link_timeout_s, self.backoff_s = rate_hz, link_timeout_s, backoff_s
         self.state = LinkState.DOWN
@@ -115,7 +123,7 @@ class OperatorBridge:
             offer = {"sdp": pc.localDescription.sdp, "type": "offer", "role": "operator"}
             headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
             async with aiohttp.ClientSession() as http, http.post(
-                self.url + "/offer", json=offer, headers=headers,
+                self.url + "/offer", json=offer, headers=headers, ssl=self._tls,
                 timeout=aiohttp.ClientTimeout(total=10),
             ) as reply:  # fmt: skip
                 if reply.status != 200:

@@ -35,7 +35,11 @@ class RemoteParams(BaseModel):
     takeover: bool = False
     """A second operator replaces the first instead of being refused (409)."""
     tls_cert_file: Path | None = None
+    """The robot's TLS certificate (PEM); with `tls_key_file` the server speaks HTTPS only."""
     tls_key_file: Path | None = None
+    tls_ca_file: Path | None = None
+    """The operator's side: the authority (or the robot's own self-signed certificate, PEM)
+    the robot's certificate must chain to; None trusts the system's authorities."""
     ice_servers: list[IceServer] = []
     """STUN/TURN for the peers; none by default (a LAN, or loopback, needs none). A remote
     leader goes stale after the guard's `leader_timeout_s` like any other."""

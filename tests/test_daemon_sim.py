@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import io
 import math
 import os
@@ -14,12 +15,13 @@ import pytest
 from controllers.guard import ArmMode, GuardOutput
 from drivers.base import SafetyMode
 from sim.scripted_leader import ScriptedLeader
-from sparkd.clock import SimClock
-from sparkd.config import Setup
-from sparkd.daemon import Daemon, build_sim, report
+from sparkd.clock import RealClock, SimClock
+from sparkd.config import ConfigError, Setup
+from sparkd.daemon import Daemon, ServiceFailed, build_sim, report
 from sparkd.leaders import make_leaders
 from sparkd.signals import recover_on_signal
 from sparkd.status import StatusLine
+from tests.ur_support import until
 
 # Tracking bound while engaged. A pure P follower would lag the demo's peak 1.125 rad/s by
 # v/k_p = 0.056 rad. With the leader velocity fed forward, what is left is the lag of the 10 ms
@@ -252,3 +254,22 @@ async def test_a_failing_follower_stops_the_arms_instead_of_the_loop(setup: Setu
         assert "not finite" in rec.out[arm][-1][1].reason
         assert arm_speed(daemon, arm) < 0.01
     await daemon.shutdown()
+
+
+async def test_a_failing_service_stops_the_arms_and_the_daemon_says_why(setup: Setup) -> None:
+    clock = RealClock()
+    leaders, _ = make_leaders("scripted:demo", setup, clock)
+    engaged = asyncio.Event()
+
+    async def server() -> None:  # a service that cannot start once the arms are moving
+        await until(lambda: daemon.controls["left"].guard.mode is ArmMode.ENGAGED, 10.0, "engaged")
+        engaged.set()
+        raise ConfigError("[remote] tls_cert_file: no such file")
+
+    daemon = build_sim(setup, clock, leaders, services=[server])
+    began = clock.now()
+    with pytest.raises(ServiceFailed, match="tls_cert_file") as failed:
+        await daemon.run(30.0)
+    assert engaged.is_set() and isinstance(failed.value.cause, ConfigError)
+    assert all(c.at_rest for c in daemon.controls.values())  # brought to rest before raising
+    assert clock.now() - began < 20.0  # not the run's 30 s

@@ -13,6 +13,7 @@ from controllers.guard import ArmMode
 from drivers.base import LeaderError
 from drivers.channel_events import EStop, Hello, Status, encode_event
 from drivers.channel_messages import LeaderArmSample, LeaderMessage, decode_haptics, encode_leader
+from sparkd.cli import with_follower
 from sparkd.clock import RealClock
 from sparkd.config import Setup
 from sparkd.daemon import build_sim
@@ -33,6 +34,8 @@ async def remote_daemon(setup: Setup, port: int, mode: str = "remote-basic"):
     """The daemon on the simulated bench in a remote `mode`, serving on `port`, with its
     haptics and status senders; shut down at the end."""
     clock = RealClock()
+    if Mode(mode).force_control:  # as `sparkd run --mode` does
+        setup = with_follower(setup, "force")
     remote = RemoteSide(RemoteParams(port=port), clock, ["left", "right"], mode)
     gloves = dict(remote.gloves) if Mode(mode).glove else {}
     daemon = build_sim(setup, clock, dict(remote.leaders.arms), gloves, [remote.run])
