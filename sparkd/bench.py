@@ -1,6 +1,6 @@
 """`sparkd bench`: the control loop on the real clock, beside a plain asyncio.sleep loop, the
-leader path (`sparkd.bench_serial`), the force controller (`sparkd.bench_force`) and the UR link
-(`sparkd.bench_ur`).
+leader path (`sparkd.bench_serial`), the force controller (`sparkd.bench_force`), the UR link
+(`sparkd.bench_ur`) and the remote link's video and leader channel (`sparkd.bench_remote`).
 
 Writes `bench/results.json` in the design's format, keeping the other entries already there.
 The baseline loop shows why the control loop waits on a timerfd: asyncio.sleep goes through
@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from sparkd.bench_force import bench_force
+from sparkd.bench_remote import bench_remote
 from sparkd.bench_serial import bench_serial
 from sparkd.bench_ur import bench_ur
 from sparkd.clock import RealClock
@@ -81,6 +82,7 @@ async def _all(config: Path, duration_s: float) -> dict[str, dict[str, object]]:
     results.update(await bench_serial(setup, duration_s / 2))
     results.update(bench_force(setup))
     results.update(await bench_ur(setup, duration_s))
+    results.update(await bench_remote(duration_s))
     return results
 
 

@@ -20,7 +20,6 @@ import time
 
 import aiohttp
 import numpy as np
-from aiortc import RTCSessionDescription
 from aiortc.exceptions import InvalidStateError
 
 from drivers.base import Glove, LeaderArm
@@ -36,6 +35,7 @@ from drivers.channel_messages import (
 from sparkd.clock import Clock
 from sparkd.config import ConfigError
 from sparkd.loop import Loop
+from sparkd.peer_client import negotiate
 from sparkd.peer_session import open_channels, peer_connection
 from sparkd.remote_params import RemoteParams
 
@@ -119,17 +119,7 @@ class OperatorBridge:
         channels["haptics"].on("message", lambda data: self._haptics(data, gate))
         channels["events"].on("message", lambda _: self._heard())
         try:
-            await pc.setLocalDescription(await pc.createOffer())
-            offer = {"sdp": pc.localDescription.sdp, "type": "offer", "role": "operator"}
-            headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
-            async with aiohttp.ClientSession() as http, http.post(
-                self.url + "/offer", json=offer, headers=headers, ssl=self._tls,
-                timeout=aiohttp.ClientTimeout(total=10),
-            ) as reply:  # fmt: skip
-                if reply.status != 200:
-                    raise ConnectionError(f"the robot refused: {reply.status} {await reply.text()}")
-                answer = await reply.json()
-            await pc.setRemoteDescription(RTCSessionDescription(answer["sdp"], answer["type"]))
+            await negotiate(pc, self.url, "operator", self.token, self._tls)
             await asyncio.wait_for(opened.wait(), 10.0)
             self.state, self.connects = LinkState.UP, self.connects + 1
             self._heard()

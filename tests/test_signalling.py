@@ -8,7 +8,7 @@ from pathlib import Path
 
 import aiohttp
 import pytest
-from aiortc import RTCPeerConnection, RTCSessionDescription
+from aiortc import RTCPeerConnection
 
 from drivers.base import LeaderError
 from drivers.channel_events import decode_event
@@ -16,6 +16,7 @@ from drivers.channel_messages import LeaderArmSample, LeaderMessage, encode_lead
 from drivers.remote_leader import RemoteLeaders
 from sparkd.clock import RealClock
 from sparkd.config import ConfigError
+from sparkd.peer_client import OfferRefused, negotiate
 from sparkd.peer_session import open_channels, peer_connection
 from sparkd.remote_params import RemoteParams
 from sparkd.signalling import Signalling
@@ -68,15 +69,13 @@ async def connect(
         channels["events"].on("message", lambda data: events.append(decode_event(data)))
     opened = asyncio.Event()
     channels["leader"].on("open", opened.set)
-    await pc.setLocalDescription(await pc.createOffer())
-    offer = {"sdp": pc.localDescription.sdp, "type": "offer", "role": role}
-    status, answer = await post(url, offer, token)
-    if status != 200:
+    try:
+        await negotiate(pc, url, role, token)
+    except OfferRefused as e:
         await pc.close()
-        return status, None, None
-    await pc.setRemoteDescription(RTCSessionDescription(answer["sdp"], answer["type"]))
+        return e.status, None, None
     await asyncio.wait_for(opened.wait(), 10.0)
-    return status, pc, channels
+    return 200, pc, channels
 
 
 def sample(seq: int) -> bytes:
