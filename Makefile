@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 DURATION ?=
 
-.PHONY: install demo test bench estops lint
+.PHONY: install demo demo-local test bench estops lint
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -15,7 +15,14 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# The simulated robot in remote-fgc: open the printed URL, take the operator role and drive the
+# arms with the page's virtual leader.
 demo: install
+	$(VENV)/bin/sparkd run --mode remote-fgc --backend sim --clock real --status \
+		$(if $(DURATION),--duration $(DURATION))
+
+# The local mode with the scripted demo leader, no browser needed.
+demo-local: install
 	$(VENV)/bin/sparkd run --mode local --backend sim --clock real --leader scripted:demo --status \
 		$(if $(DURATION),--duration $(DURATION))
 

@@ -20,12 +20,13 @@ from sparkd.config import ConfigError, ForceConfig, Setup, load_setup, validate
 from sparkd.daemon import Daemon, ServiceFailed, build_sim, build_ur, open_ur_arms, report
 from sparkd.emulators import run_emulators
 from sparkd.leaders import make_gloves, make_leaders
+from sparkd.loop import Loop
 from sparkd.modes import Mode
 from sparkd.operator_bridge import OperatorBridge
 from sparkd.remote import RemoteSide
 from sparkd.signalling import read_token
 from sparkd.signals import recover_on_signal, stop_on_signals
-from sparkd.status import StatusLine
+from sparkd.status import StatusLine, write_line
 
 DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "sim.toml"
 COMMANDS = ("run", "operator", "check", "calibrate", "bench", "sim")
@@ -76,6 +77,7 @@ def _parser() -> argparse.ArgumentParser:
     op.add_argument("--glove", default=None, help="serial[:PORTS]: force gloves to drive")
     op.add_argument("--calibration", type=Path, default=None, help="leader calibration")
     op.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    op.add_argument("--status", action="store_true", help="print the link's live status line")
     check = sub.add_parser("check", help="validate a setup file")
     check.add_argument("config", type=Path)
     cal = sub.add_parser("calibrate", help="calibrate the SPARK leader arms (guided)")
@@ -183,7 +185,7 @@ async def _run(args: argparse.Namespace) -> dict:
         period = 1.0 / setup.glove.map.rate_hz
         daemon.add_loop("haptics-out", period, lambda _: remote.haptics_tick(daemon.controls))
         daemon.add_loop("status-out", 0.5, lambda _: remote.status_tick(daemon.controls))
-        print(f"sparkd: {mode.value}: operator and viewers at {remote.signalling.url}",
+        print(f"sparkd: {mode.value}: open the viewer at {remote.signalling.url}/",
               file=sys.stderr, flush=True)  # fmt: skip
     if args.status:
         daemon.add_loop("status", 1.0 / setup.control.status_hz, StatusLine(daemon))
@@ -202,7 +204,11 @@ async def _operator(args: argparse.Namespace) -> None:
     bridge = OperatorBridge(
         args.robot, read_token(args.token_file), leaders, gloves, clock, params=setup.remote
     )
-    tasks = [asyncio.create_task(s()) for s in (*services, *glove_services, bridge.run)]
+    jobs = [*services, *glove_services, bridge.run]
+    if args.status:
+        jobs.append(Loop("status", 0.5, lambda _: write_line(sys.stderr, bridge.status_text()),
+                         clock).run)  # fmt: skip
+    tasks = [asyncio.create_task(s()) for s in jobs]
     with contextlib.suppress(TimeoutError):
         await asyncio.wait_for(stop_on_signals().wait(), args.duration)
     for task in tasks:

@@ -23,7 +23,7 @@ import numpy as np
 from aiortc.exceptions import InvalidStateError
 
 from drivers.base import Glove, LeaderArm
-from drivers.channel_events import Heartbeat, encode_event
+from drivers.channel_events import Heartbeat, Status, decode_event, encode_event
 from drivers.channel_messages import (
     LeaderArmSample,
     LeaderMessage,
@@ -85,6 +85,15 @@ class OperatorBridge:
         self.bad_messages = 0
         self.connects = 0
         self.last_error = ""
+        self.rtt_s: float | None = None
+        """The last heartbeat's round trip [s]."""
+        self.robot_offset_s: float | None = None
+        """The robot's clock minus ours, from the last heartbeat answer [s]."""
+        self.haptics_age_s: float | None = None
+        """How old the newest haptics message was when it arrived [s]."""
+        self.leader_delay_ms: float | None = None
+        """How late the robot says our newest sample arrived, over the fastest [ms]."""
+        self.arm_modes: dict[str, str] = {}
         self._seq = 0
         self._heard_s = 0.0
 
@@ -117,7 +126,7 @@ class OperatorBridge:
         channels["leader"].on("open", opened.set)
         gate = SequenceGate()
         channels["haptics"].on("message", lambda data: self._haptics(data, gate))
-        channels["events"].on("message", lambda _: self._heard())
+        channels["events"].on("message", self._event)
         try:
             await negotiate(pc, self.url, "operator", self.token, self._tls)
             await asyncio.wait_for(opened.wait(), 10.0)
@@ -180,10 +189,47 @@ class OperatorBridge:
         if not gate.accept(message.seq):
             return
         self.haptics_received += 1
+        if self.robot_offset_s is not None:
+            self.haptics_age_s = time.monotonic() - (message.sent_us * 1e-6 - self.robot_offset_s)
         for name, arm in message.arms.items():
             glove = self.gloves.get(name)
             if glove is not None:
                 glove.set_levels(np.array(arm.levels) / 255.0)
+
+    def _event(self, data: bytes | str) -> None:
+        """The robot's events: heartbeat answers give the round trip and the robot's clock,
+        status the arms' modes and how late our samples arrive."""
+        self._heard()
+        try:
+            event = decode_event(data)
+        except MessageError:
+            self.bad_messages += 1
+            return
+        now_us = time.monotonic_ns() // 1000
+        if isinstance(event, Heartbeat) and event.echo_us is not None:
+            rtt_us = now_us - event.echo_us
+            self.rtt_s = rtt_us * 1e-6
+            self.robot_offset_s = (event.t_us + rtt_us / 2 - now_us) * 1e-6
+        elif isinstance(event, Status):
+            self.arm_modes = {name: arm.mode for name, arm in event.arms.items()}
+            delays = [
+                a.leader_delay_ms for a in event.arms.values() if a.leader_delay_ms is not None
+            ]
+            self.leader_delay_ms = max(delays, default=None)
+
+    def status_text(self) -> str:
+        """One line for the operator's terminal: the link, its latencies and the arms."""
+
+        def ms(value: float | None, scale: float = 1e3) -> str:
+            return "–" if value is None else f"{value * scale:.1f} ms"
+
+        arms = " · ".join(f"{name} {mode}" for name, mode in self.arm_modes.items())
+        return (
+            f"link {self.state.value} · rtt {ms(self.rtt_s)} · haptics age "
+            f"{ms(self.haptics_age_s)} · leader delay {ms(self.leader_delay_ms, 1.0)} · "
+            f"{arms or 'no status'} · sent {self.sent} (skipped {self.skipped}) · "
+            f"connects {self.connects}"
+        )
 
     def _heard(self) -> None:
         self._heard_s = time.monotonic()

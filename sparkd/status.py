@@ -41,6 +41,10 @@ class StatusLine:
         )
 
     def __call__(self, now_s: float) -> None:
-        end = "\r" if self.out.isatty() else "\n"
-        self.out.write(self.text(now_s).ljust(100) + end)
-        self.out.flush()
+        write_line(self.out, self.text(now_s))
+
+
+def write_line(out: TextIO, text: str) -> None:
+    """`text` over the previous line on a terminal, as a new line elsewhere (a log)."""
+    out.write(text.ljust(100) + ("\r" if out.isatty() else "\n"))
+    out.flush()

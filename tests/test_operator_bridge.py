@@ -35,6 +35,16 @@ async def test_the_bridge_drives_the_arms_gets_haptics_and_reconnects(setup: Set
             await until(lambda: guard.mode in following, 5.0, "the demo engaged the arm")
             await until(lambda: bridge.haptics_received > 10, 2.0, "haptics arrive")
             assert gloves["left"].sent and remote.leaders.bad_messages == 0
+            # The terminal's figures: the heartbeat's round trip gives the robot's clock (the
+            # same host's, so the offset is about zero) and with it the haptics' age.
+            await until(lambda: bridge.haptics_age_s is not None and bridge.arm_modes, 2.0,
+                        "the link's figures")  # fmt: skip
+            assert bridge.rtt_s is not None and 0 < bridge.rtt_s < 0.1
+            assert bridge.robot_offset_s is not None and abs(bridge.robot_offset_s) < 0.05
+            assert bridge.haptics_age_s is not None and -0.05 < bridge.haptics_age_s < 0.1
+            assert bridge.leader_delay_ms is not None and bridge.leader_delay_ms < 50
+            line = bridge.status_text()
+            assert line.startswith("link up · rtt ") and "left " in line and "connects 1" in line
             # The robot's server restarts: the bridge notices the silence and connects afresh.
             await remote.signalling.close()
             await until(lambda: bridge.state is not LinkState.UP, 3.0, "the link is seen down")
