@@ -128,7 +128,8 @@ class OperatorBridge:
         channels["haptics"].on("message", lambda data: self._haptics(data, gate))
         channels["events"].on("message", self._event)
         try:
-            await negotiate(pc, self.url, "operator", self.token, self._tls)
+            tls = self._tls if self.url.startswith("https:") else None
+            await negotiate(pc, self.url, "operator", self.token, tls)
             await asyncio.wait_for(opened.wait(), 10.0)
             self.state, self.connects = LinkState.UP, self.connects + 1
             self._heard()

@@ -1,4 +1,8 @@
-"""The robot's web server: `POST /offer` signalling for operator and viewer peers.
+"""The robot's web server: the viewer page and `POST /offer` signalling for operator and viewer
+peers.
+
+`GET /` is the viewer page (`sparkd/viewer/`, every asset local: the robot may have no internet)
+and `GET /viewer/config.json` what its virtual leader needs of each arm, when the daemon gave it.
 
 An offer is JSON `{"sdp": …, "type": "offer", "role": "operator" | "viewer"}` with
 `Authorization: Bearer <token>`. The operator token may also watch; the viewer token only
@@ -17,7 +21,7 @@ import logging
 import ssl
 from collections.abc import Callable
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from aiohttp import web
 from aiortc import RTCSessionDescription
@@ -26,18 +30,56 @@ from pydantic import BaseModel, ValidationError
 from drivers.base import Camera
 from drivers.channel_events import Event
 from drivers.remote_leader import RemoteLeaders
+from sparkd import video_encoders
 from sparkd.config import ConfigError
 from sparkd.peer_session import PeerSession, Role
 from sparkd.remote_params import RemoteParams
 from sparkd.video_track import CameraTrack, prefer_codec
 
+if TYPE_CHECKING:
+    from sparkd.config import Setup
+
 log = logging.getLogger(__name__)
+
+VIEWER_DIR = Path(__file__).resolve().parent / "viewer"
+PAGE_POLICY = (
+    "default-src 'self'; img-src 'self' data:; media-src 'self' blob: mediastream:; "
+    "object-src 'none'; base-uri 'none'; frame-ancestors 'none'"
+)
+"""The page's Content-Security-Policy: nothing but this server's own assets, ever."""
 
 
 class Offer(BaseModel):
     sdp: str
     type: Literal["offer"]
     role: Role
+
+
+class ViewerArm(BaseModel):
+    """One arm as the virtual leader shows it: its sliders start at the arm's start pose."""
+
+    name: str
+    start_q_rad: list[float]
+    """Joint angles the arm starts at [rad]. Length 6."""
+    q_min_rad: list[float]
+    """Lower joint limits [rad]. Length 6."""
+    q_max_rad: list[float]
+    """Upper joint limits [rad]. Length 6."""
+
+
+class ViewerConfig(BaseModel):
+    """`GET /viewer/config.json`: the arms of the bench, for the page's virtual leader."""
+
+    arms: list[ViewerArm]
+
+    @classmethod
+    def of(cls, setup: Setup) -> ViewerConfig:
+        """The arms of `setup`'s scene with the robot's joint limits."""
+        low = [j.q_min_rad for j in setup.robot.joints]
+        high = [j.q_max_rad for j in setup.robot.joints]
+        arms = [ViewerArm(name=m.name, start_q_rad=list(m.start_q_rad), q_min_rad=low,
+                          q_max_rad=high) for m in setup.scene.arms]  # fmt: skip
+        return cls(arms=arms)
 
 
 def read_token(path: Path | None) -> str | None:
@@ -54,8 +96,8 @@ def read_token(path: Path | None) -> str | None:
 
 
 class Signalling:
-    """Serves `POST /offer` and keeps the peer sessions; the operator's leader channel feeds
-    `leaders`."""
+    """Serves the viewer page and `POST /offer`, and keeps the peer sessions; the operator's
+    leader channel feeds `leaders`."""
 
     def __init__(
         self,
@@ -63,13 +105,16 @@ class Signalling:
         leaders: RemoteLeaders,
         on_event: Callable[[PeerSession, Event], None] = lambda session, event: None,
         camera: Camera | None = None,
+        viewer: ViewerConfig | None = None,
     ) -> None:
         """`on_event`: what to do with each peer's accepted events (heartbeats, an operator's
-        e-stop); `camera`: the video every peer that asks for it gets."""
+        e-stop); `camera`: the video every peer that asks for it gets; `viewer`: the arms the
+        page's virtual leader offers (without it the page offers none)."""
         self.params = params
         self.leaders = leaders
         self.on_event = on_event
         self.camera = camera
+        self.viewer = viewer
         self.tokens = {
             Role.OPERATOR: read_token(params.operator_token_file),
             Role.VIEWER: read_token(params.viewer_token_file),
@@ -80,6 +125,9 @@ class Signalling:
         """Offers refused, by HTTP status."""
         self.app = web.Application()
         self.app.router.add_post("/offer", self.offer)
+        self.app.router.add_get("/", self.page)
+        self.app.router.add_get("/viewer/config.json", self.viewer_config)
+        self.app.router.add_static("/viewer/", VIEWER_DIR)
         self._runner: web.AppRunner | None = None
 
     @property
@@ -93,10 +141,14 @@ class Signalling:
         return self._runner is not None
 
     async def start(self) -> None:
+        video_encoders.install(self.params)
         context = None
         if self.params.tls_cert_file is not None:
             context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
-            context.load_cert_chain(self.params.tls_cert_file, self.params.tls_key_file)
+            try:
+                context.load_cert_chain(self.params.tls_cert_file, self.params.tls_key_file)
+            except (OSError, ssl.SSLError) as e:
+                raise ConfigError(f"[remote] tls_cert_file/tls_key_file: {e}") from None
         self._runner = web.AppRunner(self.app, access_log=None)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.params.host, self.params.port, ssl_context=context)
@@ -108,6 +160,17 @@ class Signalling:
         if self._runner is not None:
             await self._runner.cleanup()
             self._runner = None
+
+    async def page(self, _: web.Request) -> web.FileResponse:
+        return web.FileResponse(
+            VIEWER_DIR / "index.html", headers={"Content-Security-Policy": PAGE_POLICY}
+        )
+
+    async def viewer_config(self, _: web.Request) -> web.Response:
+        """The virtual leader's arms; 404 when the daemon gave none (no sliders then)."""
+        if self.viewer is None:
+            return web.json_response({"error": "no virtual leader on this robot"}, status=404)
+        return web.json_response(self.viewer.model_dump())
 
     def _refuse(self, status: int, reason: str) -> web.Response:
         self.refused[status] += 1
