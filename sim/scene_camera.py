@@ -90,6 +90,7 @@ def render_process(
     # Mesa's software rasteriser spreads over every core by default; one leaves the others to
     # the daemon's loops. (A GPU ignores it.)
     os.environ.setdefault("LP_NUM_THREADS", "1")
+    os.nice(10)  # the least urgent work on the PC: it must never delay the control loop
     try:
         context, backend = _gl_context(width, height)
     except RuntimeError as e:

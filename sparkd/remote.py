@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 from drivers.base import Camera
 from drivers.channel_events import ArmStatus, EStop, Event, Hello, Status
@@ -103,9 +105,18 @@ class RemoteSide:
         self._greeted &= self.signalling.sessions
 
     async def run(self) -> None:
-        """Serve until cancelled (a daemon service)."""
+        """Serve until cancelled (a daemon service). aiortc encodes video in the event loop's
+        default thread pool; its threads run niced, so on a small PC an encode waits for the
+        control loop rather than the other way round."""
+        loop = asyncio.get_running_loop()
+        loop.set_default_executor(ThreadPoolExecutor(initializer=_lower_priority))
         await self.signalling.start()
         try:
             await asyncio.Event().wait()
         finally:
             await self.signalling.close()
+
+
+def _lower_priority() -> None:
+    """Nice the calling thread (Linux keeps a nice value per thread)."""
+    os.setpriority(os.PRIO_PROCESS, 0, 10)
