@@ -1,6 +1,7 @@
 """`sparkd bench`: the control loop on the real clock, beside a plain asyncio.sleep loop, the
 leader path (`sparkd.bench_serial`), the force controller (`sparkd.bench_force`), the UR link
-(`sparkd.bench_ur`) and the remote link's video and leader channel (`sparkd.bench_remote`).
+(`sparkd.bench_ur`), the remote link's video and leader channel (`sparkd.bench_remote`) and the
+video as headless Chromium presents it (`sparkd.bench_browser`).
 
 Writes `bench/results.json` in the design's format, keeping the other entries already there.
 The baseline loop shows why the control loop waits on a timerfd: asyncio.sleep goes through
@@ -17,6 +18,7 @@ import platform
 import time
 from pathlib import Path
 
+from sparkd.bench_browser import bench_browser_latency
 from sparkd.bench_force import bench_force
 from sparkd.bench_remote import bench_remote
 from sparkd.bench_serial import bench_serial
@@ -76,19 +78,20 @@ async def _measure(config: Path, duration_s: float) -> dict[str, dict[str, objec
     }
 
 
-async def _all(config: Path, duration_s: float) -> dict[str, dict[str, object]]:
+async def _all(config: Path, duration_s: float, out_dir: Path) -> dict[str, dict[str, object]]:
     results = await _measure(config, duration_s)
     setup = load_setup(config)
     results.update(await bench_serial(setup, duration_s / 2))
     results.update(bench_force(setup))
     results.update(await bench_ur(setup, duration_s))
     results.update(await bench_remote(duration_s))
+    results.update(await bench_browser_latency(out_dir, setup, duration_s))
     return results
 
 
 def run_bench(config: Path, duration_s: float, out: Path) -> str:
     """Measure, merge into `out`, and return a short summary."""
-    results = asyncio.run(_all(config, duration_s))
+    results = asyncio.run(_all(config, duration_s, out.parent))
     doc = json.loads(out.read_text()) if out.exists() else {}
     doc["machine"] = machine()
     doc["date"] = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")

@@ -24,7 +24,7 @@ from sparkd.loop import Loop
 from sparkd.modes import Mode
 from sparkd.operator_bridge import OperatorBridge
 from sparkd.remote import RemoteSide
-from sparkd.signalling import read_token
+from sparkd.signalling import ViewerConfig, read_token
 from sparkd.signals import recover_on_signal, stop_on_signals
 from sparkd.status import StatusLine, write_line
 
@@ -136,7 +136,7 @@ def _sources(
         raise ConfigError(f"--mode {mode.value} takes leaders and gloves from the operator")
     arms = [m.name for m in setup.scene.arms]
     virtual = args.backend == "sim"  # only a simulated robot offers the page's sliders
-    remote = RemoteSide(setup.remote, clock, arms, mode.value, virtual_leader=virtual)
+    remote = RemoteSide(setup.remote, clock, arms, mode.value, virtual, ViewerConfig.of(setup))
     gloves = remote.gloves if mode.glove else {}
     return dict(remote.leaders.arms), dict(gloves), [remote.run], remote
 
@@ -179,12 +179,7 @@ async def _run(args: argparse.Namespace) -> dict:
     else:
         daemon = build_ur(setup, clock, leaders, arms, gloves, jobs)
     if remote is not None:
-        camera = _camera(setup, daemon)
-        remote.attach_camera(camera)
-        daemon.add_service(camera.run)
-        period = 1.0 / setup.glove.map.rate_hz
-        daemon.add_loop("haptics-out", period, lambda _: remote.haptics_tick(daemon.controls))
-        daemon.add_loop("status-out", 0.5, lambda _: remote.status_tick(daemon.controls))
+        remote.attach(daemon, _camera(setup, daemon), 1.0 / setup.glove.map.rate_hz)
         print(f"sparkd: {mode.value}: open the viewer at {remote.signalling.url}/",
               file=sys.stderr, flush=True)  # fmt: skip
     if args.status:

@@ -20,9 +20,10 @@ from drivers.remote_glove import RemoteGlove
 from drivers.remote_leader import RemoteLeaders
 from sparkd.arm_control import ArmControl
 from sparkd.clock import Clock
+from sparkd.daemon import Daemon
 from sparkd.peer_session import PeerSession
 from sparkd.remote_params import RemoteParams
-from sparkd.signalling import Signalling
+from sparkd.signalling import Signalling, ViewerConfig
 
 log = logging.getLogger(__name__)
 
@@ -36,17 +37,17 @@ class RemoteSide:
         clock: Clock,
         arms: list[str],
         mode: str,
-        camera: Camera | None = None,
         virtual_leader: bool = False,
+        viewer: ViewerConfig | None = None,
     ) -> None:
         """`virtual_leader`: the robot is simulated, so the viewer page may offer an operator
-        its sliders."""
+        its sliders; `viewer`: the arms as the page shows them."""
         self.mode = mode
         self.arms = arms
         self.virtual_leader = virtual_leader
         self.leaders = RemoteLeaders(clock, tuple(arms), params.max_leader_delay_s)
         self.gloves = {name: RemoteGlove() for name in arms}
-        self.signalling = Signalling(params, self.leaders, self.on_event, camera)
+        self.signalling = Signalling(params, self.leaders, self.on_event, viewer=viewer)
         self._greeted: set[PeerSession] = set()
         self.haptics_sent = 0
         self.haptics_skipped = 0
@@ -70,9 +71,23 @@ class RemoteSide:
             else:
                 self.haptics_skipped += 1
 
-    def attach_camera(self, camera: Camera) -> None:
-        """The video peers get from now on (the scene camera exists only with the world)."""
-        self.signalling.camera = camera
+    def attach(
+        self,
+        daemon: Daemon,
+        camera: Camera | None,
+        haptics_period_s: float,
+        status_period_s: float = 0.5,
+    ) -> None:
+        """Wire into `daemon`, before it starts: `camera` (the scene camera exists only with
+        the daemon's world) as the peers' video and a service, and the haptics and status
+        senders as loops."""
+        if camera is not None:
+            self.signalling.camera = camera
+            daemon.add_service(camera.run)
+        daemon.add_loop(
+            "haptics-out", haptics_period_s, lambda _: self.haptics_tick(daemon.controls)
+        )
+        daemon.add_loop("status-out", status_period_s, lambda _: self.status_tick(daemon.controls))
 
     def on_event(self, session: PeerSession, event: Event) -> None:
         """An accepted event: the operator's e-stop stops every arm until its pedal comes up."""

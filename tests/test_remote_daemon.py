@@ -39,8 +39,7 @@ async def remote_daemon(setup: Setup, port: int, mode: str = "remote-basic"):
     remote = RemoteSide(RemoteParams(port=port), clock, ["left", "right"], mode)
     gloves = dict(remote.gloves) if Mode(mode).glove else {}
     daemon = build_sim(setup, clock, dict(remote.leaders.arms), gloves, [remote.run])
-    daemon.add_loop("haptics-out", 0.02, lambda _: remote.haptics_tick(daemon.controls))
-    daemon.add_loop("status-out", 0.05, lambda _: remote.status_tick(daemon.controls))
+    remote.attach(daemon, None, haptics_period_s=0.02, status_period_s=0.05)
     daemon.start()
     try:
         await until(lambda: remote.signalling.serving, 2.0, "the server is up")

@@ -1,0 +1,228 @@
+"""The viewer page in a real headless Chromium against the real daemon in remote-fgc (simulated
+arms, the test-pattern camera, real aiortc): it watches, times frames by their stamps, and an
+operator's virtual leader drives an arm. Also the page's codecs against the Python ones."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import aiohttp
+import numpy as np
+import yarl
+
+from controllers.guard import ArmMode
+from drivers import frame_stamp
+from drivers.base import LeaderError
+from drivers.channel_messages import (
+    HapticsArm,
+    HapticsMessage,
+    LeaderArmSample,
+    LeaderMessage,
+    encode_haptics,
+    encode_leader,
+)
+from drivers.remote_leader import RemoteLeaders
+from sparkd.bench_browser import remote_robot
+from sparkd.chromium import Chromium
+from sparkd.clock import RealClock
+from sparkd.config import Setup
+from sparkd.daemon import Daemon
+from sparkd.modes import Mode
+from sparkd.remote import RemoteSide
+from sparkd.remote_params import RemoteParams
+from sparkd.signalling import Signalling, ViewerConfig
+from tests.chromium import page_until, summary, viewer_page
+from tests.ur_support import until
+
+MODULE = "import('/viewer/viewer.js')"
+
+
+@contextlib.asynccontextmanager
+async def viewer_daemon(setup: Setup, port: int) -> AsyncIterator[tuple[Daemon, RemoteSide]]:
+    """The daemon as `sparkd run --mode remote-fgc --backend sim` wires it, with the 640×480
+    test-pattern camera (far cheaper than rendering the scene), serving on `port`."""
+    remote = RemoteParams(port=port, camera="test-pattern", video_size=(640, 480))
+    async with remote_robot(setup.model_copy(update={"remote": remote}), Mode.REMOTE_FGC) as r:
+        yield r
+
+
+async def test_a_viewer_watches_the_video_with_its_age_and_the_arms(setup: Setup) -> None:
+    async with viewer_daemon(setup, 18321) as (daemon, remote):
+        url = remote.signalling.url
+        async with viewer_page(url) as (_, page):
+            first = await page_until(
+                page, "(s => s.totalVideoFrames >= 10 && s)(window.sparkViewer.summary())",
+                10.0, "frames decoded",
+            )  # fmt: skip
+            # Frames keep coming: the player's count and the page's own presented count rise.
+            later = await page_until(
+                page,
+                f"(s => s.totalVideoFrames >= {first['totalVideoFrames'] + 15} && "
+                f"s.presented >= {first['presented'] + 15} && s)(window.sparkViewer.summary())",
+                5.0, "more frames presented",
+            )  # fmt: skip
+            assert later["videoSize"] == [640, 480]
+            # Every presented frame's stamp is read, and its age on the robot's clock (through
+            # the heartbeat echo) is that of a loopback stream: positive, well under 0.5 s.
+            frames = await page.evaluate("window.sparkViewer.frames")
+            timed = [f["ageMs"] for f in frames if f["ageMs"] is not None]
+            assert later["stamped"] >= later["presented"] - 2 and later["unreadable"] <= 2
+            assert len(timed) >= 10 and 0 < np.median(timed) < 500, timed
+            assert later["clockKnown"] and 0 < later["rttMs"] < 100
+            shown = await page_until(
+                page, "document.getElementById('video-age').textContent.endsWith(' ms') && "
+                "document.getElementById('video-age').textContent", 2.0, "the video age shown",
+            )  # fmt: skip
+            assert 0 < float(shown.removesuffix(" ms")) < 500
+            # The haptics decode to what the daemon sends: both arms, the wrench in N.
+            s = await summary(page)
+            assert s["hapticsReceived"] > 0 and s["badMessages"] == 0
+            wrench = np.array(s["haptics"]["arms"]["left"]["wrench"])
+            assert len(s["haptics"]["arms"]["right"]["levels"]) == 6
+            np.testing.assert_allclose(wrench, daemon.controls["left"].arm.state().wrench, atol=1.0)
+            # Each arm's card shows its guard mode and protective stops from `status`.
+            modes = await page_until(
+                page, "(m => m.length === 2 && m.every(t => t) && m)([...document"
+                ".querySelectorAll('.arm .mode')].map(e => e.textContent))", 3.0, "arm modes",
+            )  # fmt: skip
+            assert modes == ["idle", "idle"]
+            stops = await page.evaluate(
+                "[...document.querySelectorAll('.arm .estops')].map(e => e.textContent)"
+            )
+            assert stops == ["0", "0"]
+            # Only this server's assets were fetched (no CDN), and a viewer gets no controls.
+            assert page.requests and all(r.startswith(url + "/") for r in page.requests)
+            hidden = await page.evaluate(
+                "['estop', 'leader'].map(id => document.getElementById(id).hidden)"
+            )
+            assert hidden == [True, True]
+            (session,) = remote.signalling.sessions
+            assert session.role.value == "viewer" and session.refused_control == 0
+            assert remote.leaders.received == 0
+
+
+async def test_an_operators_virtual_leader_moves_the_arm(setup: Setup, tmp_path: Path) -> None:
+    async with viewer_daemon(setup, 18322) as (daemon, remote):
+        left, right = daemon.controls["left"], daemon.controls["right"]
+        start = np.array(next(m.start_q_rad for m in setup.scene.arms if m.name == "left"))
+        async with viewer_page(remote.signalling.url, "role=operator") as (_, page):
+            s = await summary(page)
+            assert s["role"] == "operator" and s["leaderArms"] == ["left", "right"]
+            assert not await page.evaluate("document.getElementById('estop').hidden")
+            # The page streams the sliders' pose at 100 Hz or more, pedal up, from the start.
+            await until(lambda: remote.leaders.received > 20, 3.0, "leader samples arrive")
+            counted = remote.leaders.received
+            await until(lambda: remote.leaders.received >= counted + 100, 1.0,
+                        "100 leader messages within a second")  # fmt: skip
+            assert left.guard.mode is ArmMode.IDLE
+            # The pedal, seen up, now down: the arm engages at its start pose.
+            await page.evaluate(
+                "document.querySelector('.leader-arm[data-arm=left] .pedal-toggle').click()"
+            )
+            await until(lambda: left.guard.mode is ArmMode.ENGAGED, 5.0, "the left arm engaged")
+            # A slider moved: the simulated arm's joint follows it.
+            await page.evaluate(f"""(() => {{
+                const s = document.querySelector('.leader-arm[data-arm=left] .joint-0');
+                s.value = String({start[0] + 0.3});
+                s.dispatchEvent(new Event('input'));
+            }})()""")
+            await until(lambda: left.arm.state().q[0] - start[0] > 0.2, 5.0, "the joint moved")
+            assert right.guard.mode is ArmMode.IDLE  # its pedal stayed up: it never moved
+            assert np.abs(right.arm.state().q - start).max() < 0.01
+            await page_until(
+                page, "document.querySelector('.arm[data-arm=left] .mode').textContent "
+                "=== 'engaged'", 2.0, "the page shows the arm engaged",
+            )  # fmt: skip
+            shot = await page.screenshot(tmp_path / "viewer-operator.png")
+            assert shot.read_bytes().startswith(b"\x89PNG") and shot.stat().st_size > 10_000
+            # The e-stop button stops every arm and releases the page's pedal.
+            await page.evaluate("document.getElementById('estop').click()")
+            await until(lambda: remote.leaders.estops == 1, 2.0, "the e-stop arrived")
+            await until(lambda: left.guard.mode is ArmMode.IDLE, 1.0, "the arm disengaged")
+            assert not await page.evaluate(
+                "document.querySelector('.leader-arm[data-arm=left] .pedal-toggle').checked"
+            )
+            assert remote.leaders.bad_messages == 0
+
+
+def read_stamp(strip: np.ndarray) -> str:
+    """The page's stamp reader on `strip` (RGB, the stamp's size) as the canvas hands it over:
+    RGBA, row by row."""
+    rgba = np.dstack([strip, np.full(strip.shape[:2], 255, np.uint8)]).ravel()
+    return f"{MODULE}.then(m => m.readStamp(new Uint8Array({rgba.tolist()})))"
+
+
+async def test_the_pages_codecs_match_the_daemons() -> None:
+    """viewer.js's leader encoder, haptics decoder and stamp reader against drivers/."""
+    params = RemoteParams(port=18323)
+    signalling = Signalling(params, RemoteLeaders(RealClock()))
+    await signalling.start()
+    try:
+        async with Chromium.launch() as browser:
+            page = await browser.open(signalling.url + "/viewer/viewer.css")
+            arm = {"q": [0.0, -1.5, 1.5, -1.5, -1.5, 0.25], "gripper": 0.5, "pedal": True,
+                   "sampleUs": 987654}  # fmt: skip
+            wire = await page.evaluate(f"""{MODULE}.then(m => Array.from(new Uint8Array(
+                m.encodeLeader(1234, 5000123, {{right: {json.dumps(arm)}}}))))""")
+            sample = LeaderArmSample(tuple(arm["q"]), 0.5, True, LeaderError.NONE, 987654)
+            assert bytes(wire) == encode_leader(LeaderMessage(1234, 5000123, {"right": sample}))
+            haptics = HapticsMessage(7, 42, {
+                "left": HapticsArm((1, 2, 3, 4, 5, 250), (0.5, -1.0, 9.81, 0.0, 0.125, -2.0)),
+                "right": HapticsArm((0, 255, 128, 0, 64, 0), (1.5, -2.0, 30.0, 0.0, 0.25, -0.5)),
+            })  # fmt: skip
+            decoded = await page.evaluate(f"""{MODULE}.then(m => m.decodeHaptics(
+                new Uint8Array({list(encode_haptics(haptics))}).buffer))""")
+            assert decoded["seq"] == 7 and decoded["sentUs"] == 42
+            for name, a in haptics.arms.items():
+                assert tuple(decoded["arms"][name]["levels"]) == a.levels
+                assert decoded["arms"][name]["wrench"] == np.float32(a.wrench).tolist()
+            bad = await page.evaluate(f"""{MODULE}.then(m => {{
+                try {{ m.decodeHaptics(new Uint8Array({list(encode_haptics(haptics))[:-1]})
+                    .buffer); return 'accepted'; }} catch (e) {{ return e.message; }} }})""")
+            assert "bytes for 2 arm(s)" in bad
+            # The stamp as drivers/frame_stamp.py draws it, read by the page's reader.
+            for captured_s in (1.0, 4294.967295, 123456.789012):
+                strip = np.zeros((frame_stamp.HEIGHT, frame_stamp.WIDTH, 3), np.uint8)
+                frame_stamp.draw(strip, captured_s)
+                read = await page.evaluate(read_stamp(strip))
+                assert read == frame_stamp.read(strip) == frame_stamp.stamp_us(captured_s)
+            strip[frame_stamp.BLOCK :, :] = 0  # the complement row gone: unreadable
+            assert await page.evaluate(read_stamp(strip)) is None
+            # Ages across the stamp's wrap stay small and signed.
+            ages = await page.evaluate(
+                f"{MODULE}.then(m => [m.wrapDiff(5, 2 ** 32 - 5), m.wrapDiff(2 ** 32 - 5, 5)])"
+            )
+            assert ages == [10, -10]
+    finally:
+        await signalling.close()
+
+
+async def test_the_server_serves_the_page_its_assets_and_the_leaders_arms(setup: Setup) -> None:
+    leaders = RemoteLeaders(RealClock())
+    bare = Signalling(RemoteParams(port=18324), leaders)
+    configured = Signalling(RemoteParams(port=18325), leaders, viewer=ViewerConfig.of(setup))
+    for signalling in (bare, configured):
+        await signalling.start()
+    try:
+        async with aiohttp.ClientSession() as http:
+            async with http.get(bare.url + "/") as r:
+                assert r.status == 200 and '<video id="video"' in await r.text()
+                assert "default-src 'self'" in r.headers["Content-Security-Policy"]
+            async with http.get(bare.url + "/viewer/viewer.js") as r:
+                assert r.status == 200 and "javascript" in r.headers["Content-Type"]
+            escape = yarl.URL(bare.url + "/viewer/%2e%2e/signalling.py", encoded=True)
+            async with http.get(escape) as r:
+                assert r.status in (403, 404)
+            async with http.get(bare.url + "/viewer/config.json") as r:
+                assert r.status == 404  # no arms given: the page offers no virtual leader
+            async with http.get(configured.url + "/viewer/config.json") as r:
+                arms = (await r.json())["arms"]
+        assert [a["name"] for a in arms] == [m.name for m in setup.scene.arms]
+        assert arms[0]["start_q_rad"] == list(setup.scene.arms[0].start_q_rad)
+        assert arms[0]["q_max_rad"] == [j.q_max_rad for j in setup.robot.joints]
+    finally:
+        for signalling in (bare, configured):
+            await signalling.close()
