@@ -24,7 +24,7 @@ from drivers.test_pattern_camera import TestPatternCamera
 from sparkd.clock import RealClock
 from sparkd.loop import Loop
 from sparkd.peer_client import negotiate
-from sparkd.peer_session import open_channels, peer_connection
+from sparkd.peer_session import idle, open_channels, peer_connection
 from sparkd.remote_params import RemoteParams
 from sparkd.signalling import Signalling
 from sparkd.stats import Samples
@@ -117,7 +117,7 @@ async def _leader(duration_s: float) -> Samples:
         def send(_: float) -> None:
             nonlocal seq
             leader = channels["leader"]
-            if leader.bufferedAmount > 0:
+            if not idle(leader):
                 return
             seq += 1
             now_us = time.monotonic_ns() // 1000

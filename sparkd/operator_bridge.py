@@ -36,7 +36,7 @@ from sparkd.clock import Clock
 from sparkd.config import ConfigError
 from sparkd.loop import Loop
 from sparkd.peer_client import negotiate
-from sparkd.peer_session import open_channels, peer_connection
+from sparkd.peer_session import idle, open_channels, peer_connection
 from sparkd.remote_params import RemoteParams
 
 log = logging.getLogger(__name__)
@@ -171,7 +171,7 @@ class OperatorBridge:
                 )  # fmt: skip
         if not arms:
             return
-        if channel.readyState != "open" or channel.bufferedAmount > 0:
+        if not idle(channel):
             self.skipped += 1
             return
         self._seq = (self._seq + 1) % (1 << 32)

@@ -52,6 +52,17 @@ def open_channels(pc: RTCPeerConnection) -> dict[str, RTCDataChannel]:
     }
 
 
+def idle(channel: RTCDataChannel) -> bool:
+    """Nothing we sent waits to go on the wire: the channel is open, its buffer is empty, and
+    so is the SCTP association's queue of chunks the congestion window holds back. aiortc moves
+    a message out of `bufferedAmount` into that queue before the window lets it go, so after a
+    loss on a slow link a sender gated on `bufferedAmount` alone still queues stale samples.
+    (The queue is private to aiortc 1.17; without it the check is `bufferedAmount` only.)"""
+    if channel.readyState != "open" or channel.bufferedAmount > 0:
+        return False
+    return not getattr(channel.transport, "_outbound_queue", None)
+
+
 def peer_connection(params: RemoteParams) -> RTCPeerConnection:
     """A connection with the configured ICE servers only (aiortc's default is Google's public
     STUN server, which a LAN without internet waits 5 s for) and the configured transport
@@ -85,9 +96,12 @@ class PeerSession:
         """The camera track this peer receives, if it asked for video."""
         self.closed = False
         self._on_event = on_event
+        self._on_leader = on_leader
+        self.heard_s = time.monotonic()
+        """When this peer last sent anything (`time.monotonic()`) [s]."""
         leader = self.channels["leader"]
         if role is Role.OPERATOR:
-            leader.on("message", on_leader)
+            leader.on("message", self._leader)
         else:
             leader.on("message", self._refuse)
         self.channels["events"].on("message", self._event)
@@ -97,10 +111,23 @@ class PeerSession:
             if self.pc.connectionState in ("failed", "closed"):
                 await self.close()
 
+    def _heard(self) -> None:
+        self.heard_s = time.monotonic()
+
+    def _leader(self, data: bytes | str) -> None:
+        self._heard()
+        self._on_leader(data)
+
+    def silent_s(self) -> float:
+        """How long this peer has sent nothing [s]."""
+        return time.monotonic() - self.heard_s
+
     def _refuse(self, _: bytes | str) -> None:
+        self._heard()
         self.refused_control += 1
 
     def _event(self, data: bytes | str) -> None:
+        self._heard()
         try:
             event = decode_event(data)
         except MessageError as e:
@@ -123,10 +150,10 @@ class PeerSession:
             channel.send(encode_event(event))
 
     def send_haptics(self, data: bytes) -> bool:
-        """Send one haptics message if the channel is open and its buffer empty (latest wins:
-        aiortc never drops what is queued, so a full buffer means skip this one)."""
+        """Send one haptics message if nothing is queued before it (latest wins: aiortc never
+        drops what is queued, so a busy link means skip this one)."""
         channel = self.channels["haptics"]
-        if channel.readyState != "open" or channel.bufferedAmount > 0:
+        if not idle(channel):
             return False
         channel.send(data)
         return True

@@ -8,7 +8,8 @@ An offer is JSON `{"sdp": …, "type": "offer", "role": "operator" | "viewer"}` 
 `Authorization: Bearer <token>`. The operator token may also watch; the viewer token only
 watches. Without token files (allowed on a loopback bind only) anyone who can reach the port
 may take either role. One operator at a time: a second is refused with 409 unless `takeover` is
-set, in which case it replaces the first. A malformed request or SDP is answered 400 and counted,
+set, or the first has been silent for `operator_silence_s` (its link died without closing), in
+which case it replaces the first. A malformed request or SDP is answered 400 and counted,
 and nothing else changes. The answer carries the server's ICE candidates (aiortc gathers them
 before answering; there is no trickle ICE).
 """
@@ -196,8 +197,12 @@ class Signalling:
         if not self._authorised(request, offer.role):
             return self._refuse(401, f"no valid {offer.role.value} token")
         if offer.role is Role.OPERATOR and self.operator is not None:
-            if not self.params.takeover:
+            silent = self.operator.silent_s() > self.params.operator_silence_s
+            if not (self.params.takeover or silent):
                 return self._refuse(409, "another operator is connected")
+            if silent:
+                log.warning("the operator was silent for %.1f s: a new one takes over",
+                            self.operator.silent_s())  # fmt: skip
             await self.operator.close()
         live = {s for s in self.sessions if not s.closed}
         if len(live) >= self.params.max_sessions:

@@ -28,11 +28,6 @@ from tests.ur_support import until
 POOR = Impairment(delay_s=0.020, jitter_s=0.005, loss=0.02)
 """A poor wide-area link: 20 ± 5 ms one way, 2 % of the datagrams lost in each direction."""
 FOLLOWING = (ArmMode.ALIGNING, ArmMode.ENGAGED)
-LEADER_RATE_HZ = 250.0
-"""The bridge's send rate here. At its default 500 Hz a 40 ms round trip with 2 % loss fills
-aiortc's SCTP congestion window (4 × 1160 B after a loss): messages then wait inside SCTP,
-where the bridge's `bufferedAmount` gate cannot see them, arrive 60–200 ms late, are dropped
-by the robot as late, and the arm stops every few seconds."""
 TRACKING_P99_BOUND_RAD = 0.06
 """The demo's pan joint moves up to 1.1 rad/s, so a sample 20–25 ms old is ~0.03 rad behind
 (measured p99: 0.03 rad); twice that leaves room for the servo's lag."""
@@ -164,9 +159,7 @@ async def impaired_operator(
     scripted, _ = make_leaders("scripted:demo", setup, leader_time)
     feet = {name: FootPedal(arm) for name, arm in scripted.items()}
     leaders: dict[str, LeaderArm] = dict(feet)
-    bridge = OperatorBridge(
-        proxy.url, None, leaders, {}, clock, rate_hz=LEADER_RATE_HZ, link_timeout_s=3.0
-    )
+    bridge = OperatorBridge(proxy.url, None, leaders, {}, clock, link_timeout_s=3.0)
     task = asyncio.create_task(bridge.run())
     try:
         await until(lambda: bridge.state is LinkState.UP, 10.0, "the link is up")

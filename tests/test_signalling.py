@@ -11,7 +11,7 @@ import pytest
 from aiortc import RTCPeerConnection
 
 from drivers.base import LeaderError
-from drivers.channel_events import decode_event
+from drivers.channel_events import Heartbeat, decode_event, encode_event
 from drivers.channel_messages import LeaderArmSample, LeaderMessage, encode_leader
 from drivers.remote_leader import RemoteLeaders
 from sparkd.clock import RealClock
@@ -139,6 +139,27 @@ async def test_takeover_replaces_the_operator() -> None:
         status, second, _ = await connect(signalling.url, "operator", None)
         assert status == 200 and signalling.operator is not None
         assert [s.closed for s in signalling.sessions] == [False]
+        for pc in (first, second):
+            assert pc is not None
+            await pc.close()
+
+
+async def test_a_silent_operator_is_replaced_a_live_one_is_not() -> None:
+    async with server(18085, operator_silence_s=0.3) as (signalling, _):
+        _, first, channels = await connect(signalling.url, "operator", None)
+        assert first is not None and channels is not None
+        session = signalling.operator
+        assert session is not None
+        # Alive (it just beat): a second operator is refused.
+        channels["events"].send(encode_event(Heartbeat(t_us=1)))
+        await until(lambda: session.silent_s() < 0.1 and session.last_heartbeat_us == 1, 2.0,
+                    "the heartbeat heard")  # fmt: skip
+        status, _, _ = await connect(signalling.url, "operator", None)
+        assert status == 409
+        # Its link dies without a goodbye (it just goes quiet): the next operator takes over.
+        await until(lambda: session.silent_s() > 0.3, 2.0, "the operator silent")
+        status, second, _ = await connect(signalling.url, "operator", None)
+        assert status == 200 and session.closed and signalling.operator is not session
         for pc in (first, second):
             assert pc is not None
             await pc.close()
