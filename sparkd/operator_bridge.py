@@ -1,8 +1,8 @@
 """`sparkd operator`: the operator's side of a remote session, beside the SPARK arms and gloves.
 
 It connects to the robot's `POST /offer` as the operator (aiortc, the same three pre-negotiated
-channels as the robot), sends both leader arms' newest samples at the leaders' rate on the
-`leader` channel (only when the channel's buffer is empty: a busy link skips, never queues),
+channels as the robot), sends both leader arms' new samples on the `leader` channel as they
+come, at most `rate_hz` (only when nothing waits to go out: a busy link skips, never queues),
 drives the local gloves from the `haptics` channel, and beats on `events`. aiortc notices a dead
 peer only after ~30 s, so the bridge watches the robot's own traffic: no haptics or event for
 `link_timeout_s` and it tears the connection down and connects afresh, with a growing backoff;
@@ -95,6 +95,8 @@ class OperatorBridge:
         """How late the robot says our newest sample arrived, over the fastest [ms]."""
         self.arm_modes: dict[str, str] = {}
         self._seq = 0
+        self._sent_at: dict[str, float] = {}
+        """Each arm's newest sample sent (its `host_time_s`)."""
         self._heard_s = 0.0
 
     async def run(self) -> None:
@@ -161,14 +163,18 @@ class OperatorBridge:
                 await loop
 
     def _send(self, channel) -> None:
-        arms = {}
+        """The arms' samples that are new since the last send, if any. An arm whose device
+        went quiet (unplugged, stuck) is left out, so on the robot its sample ages and the
+        guard stops it: re-sending its last sample would stamp it fresh on arrival."""
+        arms, taken = {}, {}
         for name, arm in self.leaders.items():
             s = arm.latest()
-            if s is not None:
+            if s is not None and s.host_time_s != self._sent_at.get(name):
                 arms[name] = LeaderArmSample(
                     tuple(s.q.tolist()), s.gripper, s.pedal, s.errors,
                     round(s.device_time_s * 1e6) % (1 << 64),
                 )  # fmt: skip
+                taken[name] = s.host_time_s
         if not arms:
             return
         if not idle(channel):
@@ -176,6 +182,7 @@ class OperatorBridge:
             return
         self._seq = (self._seq + 1) % (1 << 32)
         channel.send(encode_leader(LeaderMessage(self._seq, time.monotonic_ns() // 1000, arms)))
+        self._sent_at.update(taken)
         self.sent += 1
 
     def _haptics(self, data: bytes | str, gate: SequenceGate) -> None:

@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 
 from controllers.guard import ArmMode
+from drivers.base import LeaderSample
 from sparkd.config import Setup
 from sparkd.leaders import make_leaders
 from sparkd.operator_bridge import LinkState, OperatorBridge
@@ -53,6 +54,41 @@ async def test_the_bridge_drives_the_arms_gets_haptics_and_reconnects(setup: Set
             await until(lambda: bridge.connects == 2 and bridge.state is LinkState.UP, 10.0,
                         "reconnected")  # fmt: skip
             assert bridge.sent > 100
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+
+class HeldLeader:
+    """A leader whose device went quiet: `latest()` keeps returning its last sample."""
+
+    def __init__(self, sample: LeaderSample) -> None:
+        self.sample = sample
+        self.bad_frames = 0
+
+    def latest(self) -> LeaderSample:
+        return self.sample
+
+
+async def test_an_arm_whose_leader_went_quiet_is_not_kept_fresh(setup: Setup) -> None:
+    async with remote_daemon(setup, 18099) as (daemon, remote):
+        clock = daemon.clock
+        leaders, _ = make_leaders("scripted:demo", setup, clock)
+        first = leaders["right"].latest()
+        assert first is not None
+        leaders["right"] = HeldLeader(first)  # type: ignore[assignment]
+        bridge = OperatorBridge(remote.signalling.url, None, leaders, {}, clock)
+        task = asyncio.create_task(bridge.run())
+        left, right = daemon.controls["left"].guard, daemon.controls["right"].guard
+        try:
+            await until(lambda: left.mode in (ArmMode.ALIGNING, ArmMode.ENGAGED), 5.0,
+                        "the live arm engaged")  # fmt: skip
+            held = remote.leaders.arms["right"].latest()
+            assert held is not None and bridge.sent > 100
+            # Its one sample went once; the robot's copy ages, so the guard never follows it.
+            assert remote.leaders.arms["right"].latest() is held
+            assert clock.now() - held.host_time_s > 0.1 and right.mode is ArmMode.IDLE
         finally:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
