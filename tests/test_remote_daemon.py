@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -25,6 +27,7 @@ from tests.test_signalling import connect
 from tests.ur_support import until
 
 OFFSET = np.array([0.2, 0, 0, 0, 0, 0])
+SPARKD = str(Path(sys.executable).parent / "sparkd")
 AT_REST_RAD_S = 0.01
 """Slower than this on every joint counts as at rest (0.6°/s; the servo's tail is slower)."""
 
@@ -153,3 +156,33 @@ async def test_the_operators_estop_holds_the_arms_until_the_pedal_comes_up(setup
         await until(reported_following, 1.0, "the status event shows the arm following")
         for peer in (pc, viewer):
             await peer.close()
+
+
+async def test_a_killed_operator_process_leaves_the_arms_at_rest_within_150_ms(
+    setup: Setup,
+) -> None:
+    async with remote_daemon(setup, 18093) as (daemon, remote):
+        guard, arm = daemon.controls["left"].guard, daemon.controls["left"].arm
+        operator = await asyncio.create_subprocess_exec(
+            SPARKD, "operator", "--robot", remote.signalling.url, "--leader", "scripted:demo",
+            stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.DEVNULL,
+        )  # fmt: skip
+        try:
+            await until(lambda: guard.mode is ArmMode.ENGAGED, 30.0, "the operator engaged")
+            await until(lambda: np.abs(arm.state().qd).max() > 0.1, 5.0, "the arm moves")
+        finally:
+            operator.kill()  # SIGKILL: no goodbye on any channel
+            await operator.wait()
+        last = remote.leaders.arms["left"].latest()
+        assert last is not None
+
+        def at_rest() -> bool:
+            commanded = daemon.controls["left"].telemetry.last
+            return commanded is not None and not commanded.qd.any() and \
+                np.abs(arm.state().qd).max() < AT_REST_RAD_S  # fmt: skip
+
+        await until(at_rest, 1.0, "at rest")
+        rest = daemon.clock.now()
+        assert remote.leaders.arms["left"].latest() is last  # nothing came after the kill
+        assert rest - last.host_time_s < 0.150
+        assert guard.mode is ArmMode.STOPPED and "leader stale" in guard_reason(daemon)
