@@ -2,11 +2,11 @@
 
 Peer → robot: `heartbeat` (the peer is alive; `t_us` its clock) and `estop` (the operator's
 stop button: every arm disengages until its pedal is released). Robot → peer: `hello` (the
-mode and the arm names, on connect), `status` (each arm's guard mode, its reason, its count of
-protective stops and how late its leader samples arrive, at 2 Hz), `heartbeat` (the answer to
-each of the peer's: `echo_us` is the peer's `t_us`, so the peer gets the round trip and the
-robot's clock, which turns a frame's stamp into its age) and `error` (a line for the
-operator's screen).
+mode and the arm names, on connect), `status` at 2 Hz (each arm's guard mode, its reason, its
+count of protective stops and its joint angles, and how late the leader messages arrive),
+`heartbeat` (the answer to each of the peer's: `echo_us` is the peer's `t_us`, so the peer gets
+the round trip and the robot's clock, which turns a frame's stamp into its age) and `error` (a
+line for the operator's screen).
 Anything else, or a malformed object, raises `MessageError` (from `drivers.channel_messages`).
 """
 
@@ -52,14 +52,16 @@ class ArmStatus(BaseModel):
     mode: str
     reason: str
     estops: int = Field(ge=0)
-    leader_delay_ms: float | None = None
-    """How much later than the fastest recent delivery the newest leader sample arrived; None
-    before the first."""
+    q_rad: list[float] = Field(min_length=6, max_length=6)
+    """The arm's measured joint angles [rad]: where the viewer's virtual leader starts."""
 
 
 class Status(_Event):
     type: Literal["status"] = "status"
     arms: dict[str, ArmStatus]
+    leader_delay_ms: float | None = None
+    """How much later than the fastest recent delivery the operator's newest leader message
+    arrived [ms]; None without an operator, or before its first."""
 
 
 class Error(_Event):

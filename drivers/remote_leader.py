@@ -65,8 +65,6 @@ class RemoteLeaders:
         """Messages dropped because they came more than `max_delay_s` after their time."""
         self.delay_s: float | None = None
         """The newest accepted message's delay over the fastest delivery [s]."""
-        self.worst_delay_s = 0.0
-        """The largest delay of any accepted message [s]."""
         self.estops = 0
         self._fastest = (float("inf"), float("inf"))
         """The smallest arrival − sent [s] in the previous and the current window."""
@@ -95,7 +93,6 @@ class RemoteLeaders:
             return
         self.received += 1
         self.delay_s = delay
-        self.worst_delay_s = max(self.worst_delay_s, delay)
         for name, arm in message.arms.items():
             view = self.arms.get(name)
             if view is None:

@@ -73,8 +73,9 @@ class SceneCamera:
                 next_at = max(next_at + period, time.monotonic())
                 captured_s = time.monotonic()
                 here.send_bytes(_STAMP.pack(captured_s) + self.data.qpos.tobytes())
-                pixels = await asyncio.to_thread(here.recv_bytes)
-                image = np.frombuffer(bytearray(pixels), dtype=np.uint8).reshape(height, width, 3)
+                # A writable copy (the mailbox stamps it), made off the event loop.
+                pixels = await asyncio.to_thread(lambda: bytearray(here.recv_bytes()))
+                image = np.frombuffer(pixels, dtype=np.uint8).reshape(height, width, 3)
                 self._mailbox.put(CameraFrame(image, captured_s))
         finally:
             process.kill()  # its end of the pipe closes: a read waiting in a thread ends too

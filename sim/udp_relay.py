@@ -70,10 +70,6 @@ class Counts:
     unroutable: int = 0
     """Dropped because the other side's address was not known yet."""
 
-    @property
-    def dropped(self) -> int:
-        return self.lost + self.blacked_out + self.unroutable
-
 
 class _Socket(asyncio.DatagramProtocol):
     """One of the relay's sockets, facing one peer."""
@@ -230,7 +226,6 @@ class SignallingProxy:
         self.robot_url = robot_url.rstrip("/")
         self.relay = relay
         self.host, self.port = host, port
-        self.offers = 0
         self._runner: web.AppRunner | None = None
         self._http: aiohttp.ClientSession | None = None
 
@@ -262,7 +257,6 @@ class SignallingProxy:
         operator-facing one. Anything that is not an offer goes to the robot as it is, and the
         robot's refusals come back as they are."""
         assert self._http is not None
-        self.offers += 1
         body = await request.read()
         sdp = _sdp(body)
         if sdp is not None:

@@ -18,24 +18,17 @@ Chromium on PATH the bench logs why and returns nothing.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import socket
-import time
-from collections.abc import AsyncIterator
 from pathlib import Path
 
 import numpy as np
 
 from drivers.test_pattern_camera import TestPatternCamera
-from sparkd.chromium import EXECUTABLES, Chromium, Page, find_chromium
-from sparkd.cli import with_follower
-from sparkd.clock import RealClock
+from sparkd.chromium import EXECUTABLES, Chromium, find_chromium
 from sparkd.config import Setup, load_setup
-from sparkd.daemon import Daemon, build_sim
 from sparkd.modes import Mode
-from sparkd.remote import RemoteSide
-from sparkd.signalling import ViewerConfig
+from sparkd.remote import simulated_robot
 
 log = logging.getLogger(__name__)
 
@@ -44,46 +37,10 @@ WARM_UP_S = 3.0
 START_TIMEOUT_S = 20.0
 
 
-@contextlib.asynccontextmanager
-async def remote_robot(setup: Setup, mode: Mode) -> AsyncIterator[tuple[Daemon, RemoteSide]]:
-    """The daemon on the simulated bench in the remote `mode`, wired as `sparkd run --backend
-    sim` wires it (the virtual leader offered), with a test-pattern camera of `setup.remote`'s
-    size and rate; serving once entered, shut down at the end."""
-    if mode.force_control:
-        setup = with_follower(setup, "force")
-    clock = RealClock()
-    arms = [m.name for m in setup.scene.arms]
-    remote = RemoteSide(setup.remote, clock, arms, mode.value, True, ViewerConfig.of(setup))
-    width, height = setup.remote.video_size
-    camera = TestPatternCamera(width, height, setup.remote.video_fps)
-    gloves = dict(remote.gloves) if mode.glove else {}
-    daemon = build_sim(setup, clock, dict(remote.leaders.arms), gloves, [remote.run])
-    remote.attach(daemon, camera, 1.0 / setup.glove.map.rate_hz)
-    daemon.start()
-    try:
-        deadline = time.monotonic() + 5.0
-        while not remote.signalling.serving:
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"the robot's server did not start on {setup.remote.port}")
-            await asyncio.sleep(0.01)
-        yield daemon, remote
-    finally:
-        daemon.enabled = False
-        await daemon.shutdown()
-
-
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-async def _wait(page: Page, expression: str, what: str) -> None:
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while not await page.evaluate(expression):
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"browser bench: no {what} within {START_TIMEOUT_S} s")
-        await asyncio.sleep(0.1)
 
 
 async def bench_browser_latency(
@@ -101,11 +58,15 @@ async def bench_browser_latency(
         "video_fps": 30.0, "codec": "VP8",
     })  # fmt: skip
     setup = setup.model_copy(update={"remote": remote})
-    async with remote_robot(setup, Mode.REMOTE_BASIC) as (_, side), Chromium.launch() as browser:
+    width, height = remote.video_size
+    camera = TestPatternCamera(width, height, remote.video_fps)
+    robot = simulated_robot(setup, Mode.REMOTE_BASIC, camera)
+    async with robot as (_, side), Chromium.launch() as browser:
         page = await browser.open(side.signalling.url + "/")
         viewer = "window.sparkViewer"
-        await _wait(page, f"{viewer}?.hello && {viewer}.clock.offsetUs !== null", "connection")
-        await _wait(page, f"{viewer}.frames.length > 0", "stamped frame")
+        ready = f"{viewer}?.hello && {viewer}.clock.offsetUs !== null"
+        await page.until(ready, START_TIMEOUT_S, "a connection with the robot's clock")
+        await page.until(f"{viewer}.frames.length > 0", START_TIMEOUT_S, "a stamped frame")
         await asyncio.sleep(WARM_UP_S)
         start_ms = await page.evaluate("performance.now()")
         await asyncio.sleep(duration_s)

@@ -3,8 +3,8 @@
 - `video.latency_ms.{vp8,h264}.{480p,720p}`: a test-pattern frame's capture (its pixel stamp) to
   the viewer holding it decoded, with `video.fps.*` the frames decoded per second;
 - `remote.leader_latency_us`: a leader message's send (its `sent_us`) to the robot taking it,
-  the operator sending at 500 Hz (only into an empty buffer, as the bridge does) while a
-  viewer on the same connection receives 720p30 VP8.
+  the operator sending at 500 Hz (only when nothing waits to go out, as the bridge does) while
+  its own connection also carries 720p30 VP8 to it.
 """
 
 from __future__ import annotations

@@ -43,6 +43,8 @@ FLAGS = (
     "--remote-debugging-port=0",
 )
 START_TIMEOUT_S = 20.0
+COMMAND_TIMEOUT_S = 30.0
+"""The longest a DevTools command may take (a screenshot of a busy page is the slowest)."""
 
 
 class BrowserError(RuntimeError):
@@ -80,6 +82,28 @@ class Page:
             text = details.get("exception", {}).get("description") or details.get("text")
             raise BrowserError(f"{expression[:80]!r} threw: {text}")
         return reply["result"].get("value")
+
+    async def until(self, expression: str, timeout_s: float, what: str) -> Any:
+        """Wait until `expression` is truthy in the page, looking every 20 ms from inside it
+        (one protocol call, not one per look); its value then. BrowserError after
+        `timeout_s`, with what the page's link line and console show."""
+        waiting = f"""new Promise((resolve) => {{
+            const deadline = performance.now() + {timeout_s * 1000};
+            const look = () => {{
+                let value = null;
+                try {{ value = ({expression}); }} catch {{}}
+                if (value) resolve(value);
+                else if (performance.now() > deadline) resolve(null);
+                else setTimeout(look, 20);
+            }};
+            look();
+        }})"""
+        value = await self.evaluate(waiting)
+        if not value:
+            link = await self.evaluate("document.getElementById('link')?.textContent")
+            raise BrowserError(f"not within {timeout_s} s: {what}; the page shows {link!r}, "
+                               f"its console: {self.console}")  # fmt: skip
+        return value
 
     async def screenshot(self, path: Path) -> Path:
         """A PNG of the whole page as it is now (beyond the window too), written to `path`."""
@@ -155,10 +179,17 @@ class Chromium:
         message: dict[str, Any] = {"id": next(self._ids), "method": method, "params": params}
         if session_id is not None:
             message["sessionId"] = session_id
+        if self._reader.done():
+            raise BrowserError(f"{method}: the browser's connection is gone")
         future = asyncio.get_running_loop().create_future()
         self._pending[message["id"]] = future
         await self._ws.send_str(json.dumps(message))
-        reply = await future
+        try:
+            reply = await asyncio.wait_for(future, COMMAND_TIMEOUT_S)
+        except TimeoutError:
+            raise BrowserError(f"{method}: no answer in {COMMAND_TIMEOUT_S} s") from None
+        finally:
+            self._pending.pop(message["id"], None)
         if "error" in reply:
             raise BrowserError(f"{method}: {reply['error'].get('message')}")
         return reply["result"]

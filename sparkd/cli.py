@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import json
 import logging
 import sys
+from asyncio import FIRST_COMPLETED
 from pathlib import Path
 
 from drivers.av_camera import AvCamera, CameraError
@@ -16,7 +16,7 @@ from drivers.test_pattern_camera import TestPatternCamera
 from sim.scene_camera import SceneCamera
 from sparkd.calibrate import run_calibration
 from sparkd.clock import Clock, RealClock, SimClock
-from sparkd.config import ConfigError, ForceConfig, Setup, load_setup, validate
+from sparkd.config import ConfigError, Setup, load_setup, with_follower
 from sparkd.daemon import Daemon, ServiceFailed, build_sim, build_ur, open_ur_arms, report
 from sparkd.emulators import run_emulators
 from sparkd.leaders import make_gloves, make_leaders
@@ -104,24 +104,6 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def with_follower(setup: Setup, spec: str | None) -> Setup:
-    """`setup` with the follower `spec` names: `mirror`, `force` or `force:PRESET`."""
-    if spec is None:
-        return setup
-    kind, _, preset = spec.partition(":")
-    if kind == "mirror" and not preset:
-        force = setup.force.model_copy(update={"enabled": False})
-    elif kind == "force":
-        update: dict[str, object] = {"enabled": True}
-        if preset:
-            update["preset"] = preset
-        data = {**setup.force.model_dump(), **update}
-        force = validate(ForceConfig, data, Path(f"--follower {spec}"))
-    else:
-        raise ConfigError(f"--follower {spec!r}: expected mirror, force or force:PRESET")
-    return setup.model_copy(update={"force": force})
-
-
 def _sources(
     args: argparse.Namespace, mode: Mode, setup: Setup, clock: Clock
 ) -> tuple[dict, dict, list, RemoteSide | None]:
@@ -136,7 +118,8 @@ def _sources(
         raise ConfigError(f"--mode {mode.value} takes leaders and gloves from the operator")
     arms = [m.name for m in setup.scene.arms]
     virtual = args.backend == "sim"  # only a simulated robot offers the page's sliders
-    remote = RemoteSide(setup.remote, clock, arms, mode.value, virtual, ViewerConfig.of(setup))
+    viewer = ViewerConfig.of(setup) if virtual else None
+    remote = RemoteSide(setup.remote, clock, arms, mode.value, virtual, viewer)
     gloves = remote.gloves if mode.glove else {}
     return dict(remote.leaders.arms), dict(gloves), [remote.run], remote
 
@@ -179,7 +162,13 @@ async def _run(args: argparse.Namespace) -> dict:
     else:
         daemon = build_ur(setup, clock, leaders, arms, gloves, jobs)
     if remote is not None:
-        remote.attach(daemon, _camera(setup, daemon), 1.0 / setup.glove.map.rate_hz)
+        try:
+            camera = _camera(setup, daemon)
+        except ConfigError:
+            for close in daemon.closers:  # the UR link workers are up already
+                await close()
+            raise
+        remote.attach(daemon, camera, 1.0 / setup.glove.map.rate_hz)
         print(f"sparkd: {mode.value}: open the viewer at {remote.signalling.url}/",
               file=sys.stderr, flush=True)  # fmt: skip
     if args.status:
@@ -204,11 +193,14 @@ async def _operator(args: argparse.Namespace) -> None:
         jobs.append(Loop("status", 0.5, lambda _: write_line(sys.stderr, bridge.status_text()),
                          clock).run)  # fmt: skip
     tasks = [asyncio.create_task(s()) for s in jobs]
-    with contextlib.suppress(TimeoutError):
-        await asyncio.wait_for(stop_on_signals().wait(), args.duration)
-    for task in tasks:
+    stop = asyncio.create_task(stop_on_signals().wait())
+    await asyncio.wait([stop, *tasks], timeout=args.duration, return_when=FIRST_COMPLETED)
+    for task in (stop, *tasks):
         task.cancel()
-    await asyncio.gather(*tasks, return_exceptions=True)
+    await asyncio.gather(stop, *tasks, return_exceptions=True)
+    failed = next((t.exception() for t in tasks if not t.cancelled() and t.exception()), None)
+    if failed is not None:  # a device link or the bridge itself gave up
+        raise ServiceFailed(failed, "the gloves were switched off") from failed
     error = bridge.last_error or "none"
     print(f"sparkd operator: {bridge.sent} samples sent, {bridge.haptics_received} haptics, "
           f"{bridge.connects} connection(s), last error: {error}")  # fmt: skip
@@ -270,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sparkd: error: {e}", file=sys.stderr)
         return 2
     except ServiceFailed as e:
-        print(f"sparkd: error: {e} (the arms were stopped first)", file=sys.stderr)
+        print(f"sparkd: error: {e}", file=sys.stderr)
         return 2 if isinstance(e.cause, ConfigError) else 1
     return 0
 

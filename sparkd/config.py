@@ -173,3 +173,21 @@ def load_calibration(path: str | Path) -> CalibrationFile:
             "arms and run `sparkd calibrate --leader serial` (or pass --calibration FILE)"
         )
     return validate(CalibrationFile, _read_toml(path), path)
+
+
+def with_follower(setup: Setup, spec: str | None) -> Setup:
+    """`setup` with the follower `spec` names: `mirror`, `force` or `force:PRESET`."""
+    if spec is None:
+        return setup
+    kind, _, preset = spec.partition(":")
+    if kind == "mirror" and not preset:
+        force = setup.force.model_copy(update={"enabled": False})
+    elif kind == "force":
+        update: dict[str, object] = {"enabled": True}
+        if preset:
+            update["preset"] = preset
+        data = {**setup.force.model_dump(), **update}
+        force = validate(ForceConfig, data, Path(f"--follower {spec}"))
+    else:
+        raise ConfigError(f"--follower {spec!r}: expected mirror, force or force:PRESET")
+    return setup.model_copy(update={"force": force})

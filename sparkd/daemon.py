@@ -37,11 +37,13 @@ log = logging.getLogger(__name__)
 
 
 class ServiceFailed(RuntimeError):
-    """A service of the daemon failed; the arms were brought to rest first."""
+    """A service failed, and the process stops (the daemon brings the arms to rest first)."""
 
-    def __init__(self, cause: BaseException) -> None:
+    def __init__(self, cause: BaseException, after: str = "") -> None:
+        """`after`: what was done about it, for the message."""
         named = isinstance(cause, ConfigError)  # its message names the setting already
-        super().__init__(str(cause) if named else f"{type(cause).__name__}: {cause}")
+        text = str(cause) if named else f"{type(cause).__name__}: {cause}"
+        super().__init__(f"{text} ({after})" if after else text)
         self.cause = cause
 
 
@@ -83,7 +85,8 @@ class Daemon:
         self.failure: BaseException | None = None
         """The first service that failed (a server that could not start, say): the daemon
         stops the arms and `run` raises it."""
-        self._failed = asyncio.Event()
+        self.failed = asyncio.Event()
+        """Set when `failure` is."""
         self.run_ticks = 0
         """Control ticks until the run's end, before the shutdown's deceleration."""
         self._follower_error = ""
@@ -128,8 +131,9 @@ class Daemon:
         if task.cancelled() or task.exception() is None or self.failure is not None:
             return
         self.failure = task.exception()
-        log.error("a service failed, stopping: %s", self.failure)
-        self._failed.set()
+        trace = None if isinstance(self.failure, ConfigError) else self.failure  # a bug: show where
+        log.error("a service failed, stopping: %s", self.failure, exc_info=trace)
+        self.failed.set()
 
     def request_recover(self, arm: str) -> asyncio.Task[None]:
         """Unlock `arm`'s protective stop; it moves again only after a new pedal press."""
@@ -167,16 +171,18 @@ class Daemon:
         if isinstance(self.clock, SimClock):
             if duration_s is None:
                 raise ValueError("a simulated clock needs a duration")
-            await self.clock.run_until(self.clock.now() + duration_s)
+            end = self.clock.now() + duration_s
+            while self.clock.now() < end and not self.failed.is_set():  # a failure ends it early
+                await self.clock.run_until(min(end, self.clock.now() + 0.1))
         else:
             stop = stop or asyncio.Event()
-            waits = [asyncio.create_task(e.wait()) for e in (stop, self._failed)]
+            waits = [asyncio.create_task(e.wait()) for e in (stop, self.failed)]
             await asyncio.wait(waits, timeout=duration_s, return_when=asyncio.FIRST_COMPLETED)
             for wait in waits:
                 wait.cancel()
         await self.shutdown()
         if self.failure is not None:
-            raise ServiceFailed(self.failure) from self.failure
+            raise ServiceFailed(self.failure, "the arms were stopped first") from self.failure
 
 
 def build_sim(

@@ -42,6 +42,9 @@ from sparkd.remote_params import RemoteParams
 log = logging.getLogger(__name__)
 
 OFF = np.zeros(6)
+MAX_SAMPLE_AGE_S = 0.05
+"""A leader sample older than this is not sent (its pose is stale; the robot's own watchdog
+takes over). Well above the devices' periods: 1 ms (sparkd's firmware), 33 ms (SPARK's)."""
 
 
 class LinkState(enum.Enum):
@@ -164,12 +167,16 @@ class OperatorBridge:
 
     def _send(self, channel) -> None:
         """The arms' samples that are new since the last send, if any. An arm whose device
-        went quiet (unplugged, stuck) is left out, so on the robot its sample ages and the
-        guard stops it: re-sending its last sample would stamp it fresh on arrival."""
+        went quiet (unplugged, stuck), or whose newest sample is older than
+        `MAX_SAMPLE_AGE_S`, is left out, so on the robot its sample ages and the guard stops
+        it: sending an old sample would have it stamped fresh on arrival."""
         arms, taken = {}, {}
+        now = self.clock.now()
         for name, arm in self.leaders.items():
             s = arm.latest()
-            if s is not None and s.host_time_s != self._sent_at.get(name):
+            if s is None or now - s.host_time_s > MAX_SAMPLE_AGE_S:
+                continue  # a sample held back by a busy link is a stale pose by now
+            if s.host_time_s != self._sent_at.get(name):
                 arms[name] = LeaderArmSample(
                     tuple(s.q.tolist()), s.gripper, s.pedal, s.errors,
                     round(s.device_time_s * 1e6) % (1 << 64),
@@ -220,10 +227,7 @@ class OperatorBridge:
             self.robot_offset_s = (event.t_us + rtt_us / 2 - now_us) * 1e-6
         elif isinstance(event, Status):
             self.arm_modes = {name: arm.mode for name, arm in event.arms.items()}
-            delays = [
-                a.leader_delay_ms for a in event.arms.values() if a.leader_delay_ms is not None
-            ]
-            self.leader_delay_ms = max(delays, default=None)
+            self.leader_delay_ms = event.leader_delay_ms
 
     def status_text(self) -> str:
         """One line for the operator's terminal: the link, its latencies and the arms."""

@@ -40,5 +40,9 @@ async def negotiate(
     ) as reply:  # fmt: skip
         if reply.status != 200:
             raise OfferRefused(reply.status, await reply.text())
-        answer = await reply.json()
-    await pc.setRemoteDescription(RTCSessionDescription(answer["sdp"], answer["type"]))
+        try:
+            answer = await reply.json()
+            description = RTCSessionDescription(answer["sdp"], answer["type"])
+            await pc.setRemoteDescription(description)
+        except (ValueError, KeyError, TypeError, aiohttp.ContentTypeError) as e:
+            raise ConnectionError(f"the robot's answer is not one: {type(e).__name__}: {e}") from e

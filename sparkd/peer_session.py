@@ -13,6 +13,7 @@ counted and dropped: only the operator drives.
 from __future__ import annotations
 
 import enum
+import functools
 import logging
 import time
 from collections.abc import Callable
@@ -60,7 +61,19 @@ def idle(channel: RTCDataChannel) -> bool:
     (The queue is private to aiortc 1.17; without it the check is `bufferedAmount` only.)"""
     if channel.readyState != "open" or channel.bufferedAmount > 0:
         return False
-    return not getattr(channel.transport, "_outbound_queue", None)
+    queue = getattr(channel.transport, "_outbound_queue", _UNKNOWN)
+    if queue is _UNKNOWN:
+        _warn_once("aiortc has no SCTP _outbound_queue: senders gate on bufferedAmount only")
+        return True
+    return not queue
+
+
+_UNKNOWN = object()
+
+
+@functools.cache
+def _warn_once(text: str) -> None:
+    log.warning(text)
 
 
 def peer_connection(params: RemoteParams) -> RTCPeerConnection:

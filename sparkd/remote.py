@@ -8,9 +8,12 @@ the glove rate, skipping a peer whose channel still holds the previous message (
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import os
 import time
+from asyncio import FIRST_COMPLETED
+from collections.abc import AsyncIterator
 from concurrent.futures import ThreadPoolExecutor
 
 from drivers.base import Camera
@@ -19,8 +22,10 @@ from drivers.channel_messages import HapticsArm, HapticsMessage, encode_haptics,
 from drivers.remote_glove import RemoteGlove
 from drivers.remote_leader import RemoteLeaders
 from sparkd.arm_control import ArmControl
-from sparkd.clock import Clock
-from sparkd.daemon import Daemon
+from sparkd.clock import Clock, RealClock
+from sparkd.config import Setup, with_follower
+from sparkd.daemon import Daemon, ServiceFailed, build_sim
+from sparkd.modes import Mode
 from sparkd.peer_session import PeerSession
 from sparkd.remote_params import RemoteParams
 from sparkd.signalling import Signalling, ViewerConfig
@@ -96,18 +101,19 @@ class RemoteSide:
             self.leaders.estop()
 
     def status_tick(self, controls: dict[str, ArmControl]) -> None:
-        """Each arm's guard mode and protective stops to every peer (and a hello to new ones)."""
+        """Each arm's guard mode, protective stops and pose, and the leader messages' delay, to
+        every peer (and a hello to new ones)."""
         arms = {}
-        delay_ms = None if self.leaders.delay_s is None else self.leaders.delay_s * 1e3
         for name, control in controls.items():
             last = control.telemetry.last
             arms[name] = ArmStatus(
                 mode=control.guard.mode.value,
                 reason="" if last is None else last.reason,
                 estops=control.guard.protective_stops,
-                leader_delay_ms=delay_ms,
+                q_rad=control.arm.state().q.tolist(),
             )
-        status = Status(arms=arms)
+        delay_s = None if self.signalling.operator is None else self.leaders.delay_s
+        status = Status(arms=arms, leader_delay_ms=None if delay_s is None else delay_s * 1e3)
         for session in list(self.signalling.sessions):
             if session not in self._greeted and session.channels["events"].readyState == "open":
                 hello = Hello(
@@ -135,3 +141,41 @@ class RemoteSide:
 def _lower_priority() -> None:
     """Nice the calling thread (Linux keeps a nice value per thread)."""
     os.setpriority(os.PRIO_PROCESS, 0, 10)
+
+
+@contextlib.asynccontextmanager
+async def simulated_robot(
+    setup: Setup,
+    mode: Mode,
+    camera: Camera | None = None,
+    haptics_period_s: float | None = None,
+    status_period_s: float = 0.5,
+) -> AsyncIterator[tuple[Daemon, RemoteSide]]:
+    """The daemon on the simulated bench in the remote `mode`, wired as `sparkd run --backend
+    sim` wires it (the virtual leader offered, the force controller in the force modes), with
+    `camera` for video and `setup.remote` for the server; serving once entered, the arms at
+    rest and the server closed at the end. For the benchmarks and the tests."""
+    if mode.force_control:
+        setup = with_follower(setup, "force")
+    clock = RealClock()
+    arms = [m.name for m in setup.scene.arms]
+    remote = RemoteSide(setup.remote, clock, arms, mode.value, True, ViewerConfig.of(setup))
+    gloves = dict(remote.gloves) if mode.glove else {}
+    daemon = build_sim(setup, clock, dict(remote.leaders.arms), gloves, [remote.run])
+    remote.attach(daemon, camera, haptics_period_s or 1.0 / setup.glove.map.rate_hz,
+                  status_period_s)  # fmt: skip
+    daemon.start()
+    served = asyncio.create_task(remote.signalling.listening.wait())
+    failed = asyncio.create_task(daemon.failed.wait())
+    try:
+        await asyncio.wait([served, failed], timeout=10.0, return_when=FIRST_COMPLETED)
+        if daemon.failure is not None:
+            raise ServiceFailed(daemon.failure) from daemon.failure
+        if not served.done():
+            raise RuntimeError(f"the robot's server did not start on {setup.remote.port}")
+        yield daemon, remote
+    finally:
+        for task in (served, failed):
+            task.cancel()
+        daemon.enabled = False
+        await daemon.shutdown()

@@ -35,9 +35,10 @@ class RemoteParams(BaseModel):
     takeover: bool = False
     """A second operator replaces the first instead of being refused (409)."""
     operator_silence_s: float = Field(default=1.0, gt=0)
-    """An operator that has sent nothing for this long [s] (its bridge sends at 500 Hz and
-    beats twice a second) is taken for gone, and a new operator replaces it: a link that died
-    without closing would otherwise hold the role until aiortc's ~30 s consent check."""
+    """An operator that has sent nothing for this long [s] (its bridge sends samples as its
+    devices make them and beats twice a second) is taken for gone, and a new operator replaces
+    it: a link that died without closing would otherwise hold the role until aiortc's ~30 s
+    consent check."""
     tls_cert_file: Path | None = None
     """The robot's TLS certificate (PEM); with `tls_key_file` the server speaks HTTPS only."""
     tls_key_file: Path | None = None

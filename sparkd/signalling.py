@@ -16,6 +16,7 @@ before answering; there is no trickle ICE).
 
 from __future__ import annotations
 
+import asyncio
 import collections
 import hmac
 import logging
@@ -130,6 +131,9 @@ class Signalling:
         self.app.router.add_get("/viewer/config.json", self.viewer_config)
         self.app.router.add_static("/viewer/", VIEWER_DIR)
         self._runner: web.AppRunner | None = None
+        self._answering = asyncio.Lock()
+        self.listening = asyncio.Event()
+        """Set while the server listens."""
 
     @property
     def url(self) -> str:
@@ -139,7 +143,7 @@ class Signalling:
     @property
     def serving(self) -> bool:
         """The server is listening."""
-        return self._runner is not None
+        return self.listening.is_set()
 
     async def start(self) -> None:
         video_encoders.install(self.params)
@@ -150,14 +154,22 @@ class Signalling:
                 context.load_cert_chain(self.params.tls_cert_file, self.params.tls_key_file)
             except (OSError, ssl.SSLError) as e:
                 raise ConfigError(f"[remote] tls_cert_file/tls_key_file: {e}") from None
-        self._runner = web.AppRunner(self.app, access_log=None)
-        await self._runner.setup()
-        site = web.TCPSite(self._runner, self.params.host, self.params.port, ssl_context=context)
-        await site.start()
+        runner = web.AppRunner(self.app, access_log=None)
+        await runner.setup()
+        site = web.TCPSite(runner, self.params.host, self.params.port, ssl_context=context)
+        try:
+            await site.start()
+        except OSError as e:
+            await runner.cleanup()
+            where = f"{self.params.host}:{self.params.port}"
+            raise ConfigError(f"[remote] host/port: cannot listen on {where}: {e}") from None
+        self._runner = runner
+        self.listening.set()
 
     async def close(self) -> None:
         for session in list(self.sessions):
             await session.close()
+        self.listening.clear()
         if self._runner is not None:
             await self._runner.cleanup()
             self._runner = None
@@ -196,6 +208,12 @@ class Signalling:
             return self._refuse(400, "the offer has no data channel section (m=application)")
         if not self._authorised(request, offer.role):
             return self._refuse(401, f"no valid {offer.role.value} token")
+        # One offer at a time: answering awaits ICE gathering, and two operators answered
+        # side by side would both pass the one-operator check and both drive the arms.
+        async with self._answering:
+            return await self._answer(offer)
+
+    async def _answer(self, offer: Offer) -> web.Response:
         if offer.role is Role.OPERATOR and self.operator is not None:
             silent = self.operator.silent_s() > self.params.operator_silence_s
             if not (self.params.takeover or silent):
@@ -204,8 +222,9 @@ class Signalling:
                 log.warning("the operator was silent for %.1f s: a new one takes over",
                             self.operator.silent_s())  # fmt: skip
             await self.operator.close()
-        live = {s for s in self.sessions if not s.closed}
-        if len(live) >= self.params.max_sessions:
+            self.operator = None
+        self.sessions = {s for s in self.sessions if not s.closed}
+        if len(self.sessions) >= self.params.max_sessions:
             return self._refuse(503, "too many sessions")
         session = PeerSession(offer.role, self.params, self.leaders.receive, self.on_event)
         try:
@@ -215,7 +234,7 @@ class Signalling:
         except Exception as e:  # aiortc's SDP parser raises assorted errors on garbage
             await session.close()
             return self._refuse(400, f"bad SDP: {type(e).__name__}: {e}")
-        self.sessions = live | {session}
+        self.sessions.add(session)
         if offer.role is Role.OPERATOR:
             self.leaders.restart()
             self.operator = session

@@ -24,8 +24,8 @@ from aiortc.rtcrtpparameters import RTCRtpCodecParameters
 
 from sparkd.remote_params import RemoteParams
 
-FRAME_RATE = 30
-"""The frame rate x264 plans its rate control for (aiortc's own figure)."""
+_AIORTC_BITRATES = {m: (m.MIN_BITRATE, m.MAX_BITRATE, m.DEFAULT_BITRATE) for m in (vpx, h264)}
+"""aiortc's own ranges, restored by an `install` without one."""
 
 
 class KeyframeClock:
@@ -44,31 +44,28 @@ class KeyframeClock:
         return False
 
 
-class Vp8Encoder(vpx.Vp8Encoder):
-    """aiortc's VP8 with a keyframe every `interval_s`."""
+class _Keyframes:
+    """Mixed into an aiortc encoder: every frame's keyframe flag comes from a `KeyframeClock`."""
 
     def __init__(self, interval_s: float) -> None:
         super().__init__()
         self.keyframes = KeyframeClock(interval_s)
 
     def encode(self, frame, force_keyframe: bool = False):  # type: ignore[no-untyped-def]
-        return super().encode(frame, self.keyframes.due(frame, force_keyframe))
+        return super().encode(frame, self.keyframes.due(frame, force_keyframe))  # type: ignore[misc]
 
 
-class H264Encoder(h264.H264Encoder):
+class Vp8Encoder(_Keyframes, vpx.Vp8Encoder):
+    """aiortc's VP8 with a keyframe every `interval_s`."""
+
+
+class H264Encoder(_Keyframes, h264.H264Encoder):
     """aiortc's H.264 (Baseline, zerolatency) at the ultrafast preset, with a keyframe every
     `interval_s`."""
 
-    def __init__(self, interval_s: float) -> None:
-        super().__init__()
-        self.keyframes = KeyframeClock(interval_s)
-
-    def encode(self, frame, force_keyframe: bool = False):  # type: ignore[no-untyped-def]
-        return super().encode(frame, self.keyframes.due(frame, force_keyframe))
-
     def _encode_frame(self, frame: av.VideoFrame, force_keyframe: bool) -> Iterator[bytes]:
-        # Open the codec here, with our options, whenever aiortc would open its own: the base
-        # class then finds one that fits and uses it.
+        # Open the codec here, with our options, whenever aiortc would open its own (a new
+        # size, or a bitrate 10 % off): the base class then finds one that fits and uses it.
         codec = self.codec
         if codec is None or (
             (frame.width, frame.height) != (codec.width, codec.height)
@@ -83,8 +80,8 @@ def _open_x264(width: int, height: int, bitrate: int) -> av.VideoCodecContext:
     codec = av.CodecContext.create("libx264", "w")
     codec.width, codec.height, codec.bit_rate = width, height, bitrate
     codec.pix_fmt = "yuv420p"
-    codec.framerate = fractions.Fraction(FRAME_RATE, 1)
-    codec.time_base = fractions.Fraction(1, FRAME_RATE)
+    rate = fractions.Fraction(h264.MAX_FRAME_RATE, 1)  # what x264 plans its rate control for
+    codec.framerate, codec.time_base = rate, 1 / rate
     codec.options = {"preset": "ultrafast", "tune": "zerolatency", "level": "31"}
     codec.profile = "Baseline"
     return codec
@@ -92,11 +89,11 @@ def _open_x264(width: int, height: int, bitrate: int) -> av.VideoCodecContext:
 
 def install(params: RemoteParams) -> None:
     """Make every video sender of this process use `params`' encoder settings."""
-    if params.video_bitrate_kbps is not None:
-        low, high = (1000 * k for k in params.video_bitrate_kbps)
-        for module in (vpx, h264):
-            module.MIN_BITRATE, module.MAX_BITRATE = low, high
-            module.DEFAULT_BITRATE = high
+    for module, (low, high, start) in _AIORTC_BITRATES.items():
+        if params.video_bitrate_kbps is not None:
+            low, high = (1000 * k for k in params.video_bitrate_kbps)
+            start = high
+        module.MIN_BITRATE, module.MAX_BITRATE, module.DEFAULT_BITRATE = low, high, start
     interval_s = params.keyframe_interval_s
 
     def encoder(codec: RTCRtpCodecParameters) -> Encoder:

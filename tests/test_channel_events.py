@@ -23,7 +23,10 @@ from drivers.channel_messages import MessageError
         Heartbeat(t_us=30, echo_us=12),
         EStop(),
         Hello(mode="remote-fgc", arms=["left", "right"], role="viewer", virtual_leader=True),
-        Status(arms={"left": ArmStatus(mode="engaged", reason="", estops=2, leader_delay_ms=1)}),
+        Status(
+            arms={"left": ArmStatus(mode="engaged", reason="", estops=2, q_rad=[0.1] * 6)},
+            leader_delay_ms=1.5,
+        ),
     ],
 )
 def test_events_round_trip(event: object) -> None:

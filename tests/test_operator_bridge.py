@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import time
 
 from controllers.guard import ArmMode
-from drivers.base import LeaderSample
+from drivers.base import LeaderArm, LeaderSample
 from sparkd.config import Setup
 from sparkd.leaders import make_leaders
 from sparkd.operator_bridge import LinkState, OperatorBridge
@@ -60,35 +61,41 @@ async def test_the_bridge_drives_the_arms_gets_haptics_and_reconnects(setup: Set
                 await task
 
 
-class HeldLeader:
-    """A leader whose device went quiet: `latest()` keeps returning its last sample."""
+class FreezingLeader:
+    """A leader whose device goes quiet on `freeze()`: `latest()` then keeps returning its last
+    sample, as a serial leader does when its cable is pulled."""
 
-    def __init__(self, sample: LeaderSample) -> None:
-        self.sample = sample
+    def __init__(self, leader: LeaderArm) -> None:
+        self.leader = leader
+        self.frozen: LeaderSample | None = None
         self.bad_frames = 0
 
-    def latest(self) -> LeaderSample:
-        return self.sample
+    def freeze(self) -> None:
+        self.frozen = self.leader.latest()
+
+    def latest(self) -> LeaderSample | None:
+        return self.frozen if self.frozen is not None else self.leader.latest()
 
 
-async def test_an_arm_whose_leader_went_quiet_is_not_kept_fresh(setup: Setup) -> None:
+async def test_an_arm_whose_leader_went_quiet_is_stopped_not_kept_fresh(setup: Setup) -> None:
     async with remote_daemon(setup, 18099) as (daemon, remote):
         clock = daemon.clock
         leaders, _ = make_leaders("scripted:demo", setup, clock)
-        first = leaders["right"].latest()
-        assert first is not None
-        leaders["right"] = HeldLeader(first)  # type: ignore[assignment]
+        right_leader = FreezingLeader(leaders["right"])
+        leaders["right"] = right_leader  # type: ignore[assignment]
         bridge = OperatorBridge(remote.signalling.url, None, leaders, {}, clock)
         task = asyncio.create_task(bridge.run())
         left, right = daemon.controls["left"].guard, daemon.controls["right"].guard
+        following = (ArmMode.ALIGNING, ArmMode.ENGAGED)
         try:
-            await until(lambda: left.mode in (ArmMode.ALIGNING, ArmMode.ENGAGED), 5.0,
-                        "the live arm engaged")  # fmt: skip
-            held = remote.leaders.arms["right"].latest()
-            assert held is not None and bridge.sent > 100
-            # Its one sample went once; the robot's copy ages, so the guard never follows it.
-            assert remote.leaders.arms["right"].latest() is held
-            assert clock.now() - held.host_time_s > 0.1 and right.mode is ArmMode.IDLE
+            await until(lambda: left.mode in following and right.mode in following, 10.0,
+                        "both arms follow")  # fmt: skip
+            right_leader.freeze()  # its device goes quiet, the bridge and the link stay up
+            frozen = time.perf_counter()
+            stopped = await until(lambda: right.mode is ArmMode.STOPPED, 1.0, "the right stops")
+            assert stopped - frozen < 0.15  # the guard's 100 ms leader timeout, plus a tick
+            assert "leader stale" in daemon.controls["right"].telemetry.last.reason  # type: ignore[union-attr]
+            assert left.mode in following  # the other arm goes on
         finally:
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):

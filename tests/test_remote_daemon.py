@@ -15,13 +15,10 @@ from controllers.guard import ArmMode
 from drivers.base import LeaderError
 from drivers.channel_events import EStop, Hello, Status, encode_event
 from drivers.channel_messages import LeaderArmSample, LeaderMessage, decode_haptics, encode_leader
-from sparkd.cli import with_follower
-from sparkd.clock import RealClock
 from sparkd.config import Setup
-from sparkd.daemon import build_sim
 from sparkd.loop import Loop
 from sparkd.modes import Mode
-from sparkd.remote import RemoteSide
+from sparkd.remote import simulated_robot
 from sparkd.remote_params import RemoteParams
 from tests.test_signalling import connect
 from tests.ur_support import until
@@ -34,22 +31,12 @@ AT_REST_RAD_S = 0.01
 
 @contextlib.asynccontextmanager
 async def remote_daemon(setup: Setup, port: int, mode: str = "remote-basic"):
-    """The daemon on the simulated bench in a remote `mode`, serving on `port`, with its
-    haptics and status senders; shut down at the end."""
-    clock = RealClock()
-    if Mode(mode).force_control:  # as `sparkd run --mode` does
-        setup = with_follower(setup, "force")
-    remote = RemoteSide(RemoteParams(port=port), clock, ["left", "right"], mode)
-    gloves = dict(remote.gloves) if Mode(mode).glove else {}
-    daemon = build_sim(setup, clock, dict(remote.leaders.arms), gloves, [remote.run])
-    remote.attach(daemon, None, haptics_period_s=0.02, status_period_s=0.05)
-    daemon.start()
-    try:
-        await until(lambda: remote.signalling.serving, 2.0, "the server is up")
+    """The daemon on the simulated bench in a remote `mode`, serving on `port` without video,
+    its haptics at 50 Hz and its status at 20 Hz (quicker than the daemon's, for the tests)."""
+    setup = setup.model_copy(update={"remote": RemoteParams(port=port)})
+    robot = simulated_robot(setup, Mode(mode), None, haptics_period_s=0.02, status_period_s=0.05)
+    async with robot as (daemon, remote):
         yield daemon, remote
-    finally:
-        daemon.enabled = False
-        await daemon.shutdown()
 
 
 async def test_an_operator_peer_drives_the_arms_and_silence_stops_them(setup: Setup) -> None:

@@ -15,6 +15,8 @@ import pytest
 
 from controllers.guard import ArmMode
 from drivers.base import Arm, LeaderArm, LeaderSample
+from drivers.channel_messages import decode_leader
+from drivers.remote_leader import RemoteLeaders
 from sim.udp_relay import Direction, Impairment, SignallingProxy, UdpRelay, through_relay
 from sparkd.clock import Clock, Timer
 from sparkd.config import Setup
@@ -35,10 +37,12 @@ TRACKING_P99_BOUND_RAD = 0.06
 
 class FootPedal:
     """A leader arm with the test's foot on its pedal as well: pressed only while its script
-    and the foot both press it."""
+    and the foot both press it. Each reading is stamped `clock`'s now, as a real device keeps
+    streaming while its arm is held still (the script's time may stand still, `LeaderTime`)."""
 
-    def __init__(self, leader: LeaderArm) -> None:
+    def __init__(self, leader: LeaderArm, clock: Clock) -> None:
         self.leader = leader
+        self.clock = clock
         self.down = True
 
     @property
@@ -49,7 +53,9 @@ class FootPedal:
         sample = self.leader.latest()
         if sample is None:
             return None
-        return dataclasses.replace(sample, pedal=sample.pedal and self.down)
+        return dataclasses.replace(
+            sample, pedal=sample.pedal and self.down, host_time_s=self.clock.now()
+        )
 
 
 class LeaderTime:
@@ -88,6 +94,10 @@ class Operator:
     time: LeaderTime
     daemon: Daemon
     remote: RemoteSide
+    applied_delays_s: list[float]
+    """Each leader message the robot took: its arrival minus its send time. Both ends share
+    this host's monotonic clock, so this is the true one-way delay, measured apart from the
+    robot's own estimate."""
     presses: int = 0
     """Releases and presses of the pedals so far."""
 
@@ -157,19 +167,37 @@ async def impaired_operator(
     clock: Clock = daemon.clock
     leader_time = LeaderTime(clock)
     scripted, _ = make_leaders("scripted:demo", setup, leader_time)
-    feet = {name: FootPedal(arm) for name, arm in scripted.items()}
+    feet = {name: FootPedal(arm, clock) for name, arm in scripted.items()}
     leaders: dict[str, LeaderArm] = dict(feet)
+    applied = watch_applied(remote.leaders)
     bridge = OperatorBridge(proxy.url, None, leaders, {}, clock, link_timeout_s=3.0)
     task = asyncio.create_task(bridge.run())
     try:
         await until(lambda: bridge.state is LinkState.UP, 10.0, "the link is up")
-        yield Operator(bridge, relay, feet, leader_time, daemon, remote)
+        yield Operator(bridge, relay, feet, leader_time, daemon, remote, applied)
     finally:
         task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await task
         await proxy.close()
         relay.close()
+
+
+def watch_applied(leaders: RemoteLeaders) -> list[float]:
+    """Record the true one-way delay of every message `leaders` takes from now on (the robot's
+    sessions look up `receive` when they are made, so this must run before the bridge
+    connects)."""
+    delays: list[float] = []
+    take = leaders.receive
+
+    def receive(data: bytes | str) -> None:
+        before = leaders.received
+        take(data)
+        if leaders.received > before and isinstance(data, bytes):
+            delays.append(time.monotonic() - decode_leader(data).sent_us * 1e-6)
+
+    leaders.receive = receive  # type: ignore[method-assign]
+    return delays
 
 
 def speed(arm: Arm) -> float:
@@ -251,9 +279,10 @@ async def test_a_poor_link_drives_the_arm_and_a_blackout_stops_it_until_the_peda
         # Only a release and a new press move it again.
         await operator.press_until_engaged()
         await until(operator.following(lambda: speed(arm) > 0.1), 5.0, "the arm moves again")
-        # (c) Nothing applied that came later than the robot allows, and the relay did what it
-        # was asked to.
-        assert remote.leaders.worst_delay_s <= remote.leaders.max_delay_s
+        # (c) Nothing applied was stale: no message the robot took had been on its way longer
+        # than the link's worst delay (25 ms) plus the robot's allowance (50 ms); and the relay
+        # did what it was asked to.
+        assert operator.applied_delays_s and max(operator.applied_delays_s) < 0.075
         for direction in Direction:
             counts = relay.counts[direction]
             assert counts.blacked_out > 0 and counts.unroutable == 0
@@ -277,7 +306,7 @@ async def test_messages_held_up_in_the_network_are_dropped_as_late(setup: Setup)
         received, late = remote.leaders.received, remote.leaders.late
         await until(lambda: remote.leaders.late > late + 50, 3.0, "more held messages")
         assert remote.leaders.received == received  # none of them was applied
-        assert remote.leaders.worst_delay_s <= remote.leaders.max_delay_s
+        assert max(operator.applied_delays_s) < 0.075
         # On time again: samples are used, and the arm waits for the pedal.
         operator.relay.impairment = POOR
         await until(lambda: remote.leaders.received > received + 50, 5.0, "on time again")

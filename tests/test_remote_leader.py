@@ -70,7 +70,7 @@ async def test_a_message_delivered_late_is_dropped_however_new_its_number() -> N
     sample = link.arms["left"].latest()
     assert sample is not None and sample.q[0] == 0.6
     assert link.delay_s is not None and abs(link.delay_s - 0.04) < 1e-6
-    assert abs(link.worst_delay_s - 0.04) < 1e-6 and link.late == 1
+    assert link.late == 1
     # A new connection has a new clock: its first message sets a new baseline.
     link.restart()
     link.receive(message(0, 0.7, sent_s=50.0))

@@ -165,6 +165,20 @@ async def test_a_silent_operator_is_replaced_a_live_one_is_not() -> None:
             await pc.close()
 
 
+async def test_two_operators_at_once_get_one_role_and_a_taken_port_is_named() -> None:
+    async with server(18086) as (signalling, _):
+        results = await asyncio.gather(*(connect(signalling.url, "operator", None) for _ in "ab"))
+        assert sorted(status for status, _, _ in results) == [200, 409]
+        assert len(signalling.sessions) == 1
+        clash = Signalling(RemoteParams(port=18086), RemoteLeaders(RealClock()))
+        with pytest.raises(ConfigError, match=r"host/port: cannot listen on 127\.0\.0\.1:18086"):
+            await clash.start()
+        assert not clash.serving
+        for _, pc, _ in results:
+            if pc is not None:
+                await pc.close()
+
+
 def test_binding_beyond_loopback_needs_tokens_and_tokens_need_length(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="needs both token files"):
         RemoteParams(host="0.0.0.0")

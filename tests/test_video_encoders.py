@@ -6,6 +6,7 @@ from __future__ import annotations
 import fractions
 
 import numpy as np
+from aiortc import RTCRtpSender, rtcrtpsender
 from aiortc.codecs import h264, vpx
 from av import VideoFrame
 
@@ -59,13 +60,22 @@ def nal_types(payloads: list[bytes]) -> set[int]:
 
 
 def test_the_bitrate_range_and_the_encoders_are_installed() -> None:
-    saved = {m: (m.MIN_BITRATE, m.MAX_BITRATE, m.DEFAULT_BITRATE) for m in (vpx, h264)}
+    factory = rtcrtpsender.get_encoder
+    codecs = {c.mimeType: c for c in RTCRtpSender.getCapabilities("video").codecs}
+    vp8, h264_codec = codecs["video/VP8"], codecs["video/H264"]
     try:
         video_encoders.install(RemoteParams(video_bitrate_kbps=(1500, 4000)))
         assert (vpx.MIN_BITRATE, vpx.MAX_BITRATE, h264.DEFAULT_BITRATE) == (1.5e6, 4e6, 4e6)
-        encoder = video_encoders.Vp8Encoder(1.0)
+        # aiortc's senders now get these encoders, with the configured keyframe interval.
+        encoder = rtcrtpsender.get_encoder(vp8)
+        assert isinstance(encoder, video_encoders.Vp8Encoder)
+        assert encoder.keyframes.interval_s == 1.0
+        assert isinstance(rtcrtpsender.get_encoder(h264_codec), video_encoders.H264Encoder)
         encoder.target_bitrate = 10_000_000  # a generous REMB is clamped to the range
         assert encoder.target_bitrate == 4_000_000
+        # Without a range, aiortc's own comes back.
+        video_encoders.install(RemoteParams())
+        assert (vpx.MIN_BITRATE, vpx.MAX_BITRATE, h264.MAX_BITRATE) == (250_000, 1_500_000, 3e6)
     finally:
-        for module, (low, high, start) in saved.items():
-            module.MIN_BITRATE, module.MAX_BITRATE, module.DEFAULT_BITRATE = low, high, start
+        rtcrtpsender.get_encoder = factory
+        video_encoders.install(RemoteParams())

@@ -25,16 +25,16 @@ from drivers.channel_messages import (
     encode_leader,
 )
 from drivers.remote_leader import RemoteLeaders
-from sparkd.bench_browser import remote_robot
+from drivers.test_pattern_camera import TestPatternCamera
 from sparkd.chromium import Chromium
 from sparkd.clock import RealClock
 from sparkd.config import Setup
 from sparkd.daemon import Daemon
 from sparkd.modes import Mode
-from sparkd.remote import RemoteSide
+from sparkd.remote import RemoteSide, simulated_robot
 from sparkd.remote_params import RemoteParams
 from sparkd.signalling import Signalling, ViewerConfig
-from tests.chromium import page_until, summary, viewer_page
+from tests.chromium import summary, viewer_page
 from tests.ur_support import until
 
 MODULE = "import('/viewer/viewer.js')"
@@ -45,7 +45,9 @@ async def viewer_daemon(setup: Setup, port: int) -> AsyncIterator[tuple[Daemon, 
     """The daemon as `sparkd run --mode remote-fgc --backend sim` wires it, with the 640×480
     test-pattern camera (far cheaper than rendering the scene), serving on `port`."""
     remote = RemoteParams(port=port, camera="test-pattern", video_size=(640, 480))
-    async with remote_robot(setup.model_copy(update={"remote": remote}), Mode.REMOTE_FGC) as r:
+    camera = TestPatternCamera(640, 480, 30.0)
+    robot = simulated_robot(setup.model_copy(update={"remote": remote}), Mode.REMOTE_FGC, camera)
+    async with robot as r:
         yield r
 
 
@@ -53,13 +55,12 @@ async def test_a_viewer_watches_the_video_with_its_age_and_the_arms(setup: Setup
     async with viewer_daemon(setup, 18321) as (daemon, remote):
         url = remote.signalling.url
         async with viewer_page(url) as (_, page):
-            first = await page_until(
-                page, "(s => s.totalVideoFrames >= 10 && s)(window.sparkViewer.summary())",
+            first = await page.until(
+                "(s => s.totalVideoFrames >= 10 && s)(window.sparkViewer.summary())",
                 10.0, "frames decoded",
             )  # fmt: skip
             # Frames keep coming: the player's count and the page's own presented count rise.
-            later = await page_until(
-                page,
+            later = await page.until(
                 f"(s => s.totalVideoFrames >= {first['totalVideoFrames'] + 15} && "
                 f"s.presented >= {first['presented'] + 15} && s)(window.sparkViewer.summary())",
                 5.0, "more frames presented",
@@ -72,8 +73,8 @@ async def test_a_viewer_watches_the_video_with_its_age_and_the_arms(setup: Setup
             assert later["stamped"] >= later["presented"] - 2 and later["unreadable"] <= 2
             assert len(timed) >= 10 and 0 < np.median(timed) < 500, timed
             assert later["clockKnown"] and 0 < later["rttMs"] < 100
-            shown = await page_until(
-                page, "document.getElementById('video-age').textContent.endsWith(' ms') && "
+            shown = await page.until(
+                "document.getElementById('video-age').textContent.endsWith(' ms') && "
                 "document.getElementById('video-age').textContent", 2.0, "the video age shown",
             )  # fmt: skip
             assert 0 < float(shown.removesuffix(" ms")) < 500
@@ -84,8 +85,8 @@ async def test_a_viewer_watches_the_video_with_its_age_and_the_arms(setup: Setup
             assert len(s["haptics"]["arms"]["right"]["levels"]) == 6
             np.testing.assert_allclose(wrench, daemon.controls["left"].arm.state().wrench, atol=1.0)
             # Each arm's card shows its guard mode and protective stops from `status`.
-            modes = await page_until(
-                page, "(m => m.length === 2 && m.every(t => t) && m)([...document"
+            modes = await page.until(
+                "(m => m.length === 2 && m.every(t => t) && m)([...document"
                 ".querySelectorAll('.arm .mode')].map(e => e.textContent))", 3.0, "arm modes",
             )  # fmt: skip
             assert modes == ["idle", "idle"]
@@ -132,8 +133,8 @@ async def test_an_operators_virtual_leader_moves_the_arm(setup: Setup, tmp_path:
             await until(lambda: left.arm.state().q[0] - start[0] > 0.2, 5.0, "the joint moved")
             assert right.guard.mode is ArmMode.IDLE  # its pedal stayed up: it never moved
             assert np.abs(right.arm.state().q - start).max() < 0.01
-            await page_until(
-                page, "document.querySelector('.arm[data-arm=left] .mode').textContent "
+            await page.until(
+                "document.querySelector('.arm[data-arm=left] .mode').textContent "
                 "=== 'engaged'", 2.0, "the page shows the arm engaged",
             )  # fmt: skip
             shot = await page.screenshot(tmp_path / "viewer-operator.png")

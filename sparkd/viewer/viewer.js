@@ -185,9 +185,6 @@ class ArmCard {
     mode.dataset.mode = status.mode;
     this.el.querySelector(".reason").textContent = status.reason;
     this.el.querySelector(".estops").textContent = String(status.estops);
-    const delay = status.leader_delay_ms;
-    this.el.querySelector(".leader-age").textContent =
-      delay === null || delay === undefined ? "–" : `${delay.toFixed(1)} ms`;
   }
 
   showHaptics(arm) {
@@ -200,7 +197,9 @@ class ArmCard {
 class LeaderArm {
   constructor(parent, arm) {
     this.name = arm.name;
-    this.q = [...arm.start_q_rad];
+    this.q = [...arm.start_q_rad]; // until the first status says where the arm is
+    this.placed = false;
+    this.moved = false;
     this.gripper = 0;
     this.pedal = false;
     this.el = clone("leader-arm");
@@ -217,6 +216,7 @@ class LeaderArm {
       const out = document.createElement("output");
       out.textContent = q.toFixed(3);
       input.addEventListener("input", () => {
+        this.moved = true;
         this.q[k] = Number(input.value);
         out.textContent = this.q[k].toFixed(3);
       });
@@ -234,6 +234,17 @@ class LeaderArm {
       this.pedal = this.pedalToggle.checked;
     });
     parent.append(this.el);
+  }
+
+  /** Put every slider at `q` [rad] (the arm's pose), unless the operator has moved one. */
+  place(q) {
+    this.placed = true;
+    if (this.moved) return;
+    this.q = [...q];
+    this.sliders.forEach((input, k) => {
+      input.value = q[k];
+      input.nextElementSibling.textContent = q[k].toFixed(3);
+    });
   }
 
   release() {
@@ -254,7 +265,6 @@ class Viewer {
     this.canvas = document.createElement("canvas");
     Object.assign(this.canvas, { width: STAMP_WIDTH, height: STAMP_HEIGHT });
     this.strip = this.canvas.getContext("2d", { willReadFrequently: true });
-    this.clock = new RobotClock();
     this.config = null; // GET /viewer/config.json: the virtual leader's arms, if the robot has one
     this.pc = null;
     this.channels = null;
@@ -344,6 +354,10 @@ class Viewer {
 
   lost(why) {
     this.close();
+    // No controls without a link: an e-stop pressed now could not be sent.
+    this.role = null;
+    $("leader").hidden = true;
+    $("estop").hidden = true;
     this.setLink("lost", `link ${why}: connect again`);
   }
 
@@ -368,16 +382,20 @@ class Viewer {
     this.timers.push(setInterval(() => this.sendLeader(), LEADER_PERIOD_MS));
   }
 
+  /** Send one event; false when the events channel is not open. */
   send(text) {
     const events = this.channels?.events;
-    if (events?.readyState === "open") events.send(text);
+    if (events?.readyState !== "open") return false;
+    events.send(text);
+    return true;
   }
 
   estop() {
-    this.send(event("estop"));
+    const sent = this.send(event("estop"));
     // The robot holds every arm until its pedal is seen up: release ours so a press re-engages.
     for (const arm of Object.values(this.leaderArms)) arm.release();
-    this.setMessage("e-stop sent: release and press a pedal to engage again");
+    this.setMessage(sent ? "e-stop sent: release and press a pedal to engage again"
+      : "e-stop NOT sent: the link is down (the robot stops the arms by itself)");
   }
 
   /** One leader message with every virtual arm, if this page drives and the channel is idle
@@ -419,10 +437,20 @@ class Viewer {
     }
     this.lastEventMs = performance.now();
     if (e.type === "hello") this.onHello(e);
-    else if (e.type === "status") this.status = e;
+    else if (e.type === "status") this.onStatus(e);
     else if (e.type === "heartbeat" && e.echo_us !== undefined && e.echo_us !== null) {
       this.clock.echo(e.t_us, e.echo_us, nowUs());
     } else if (e.type === "error") this.setMessage(e.text);
+  }
+
+  onStatus(status) {
+    this.status = status;
+    // The virtual leader starts where each arm is (the arm may have moved since its start
+    // pose, and the pedal engages only near it), once per session, before the sliders move.
+    for (const [name, arm] of Object.entries(this.leaderArms)) {
+      const q = status.arms?.[name]?.q_rad;
+      if (q && !arm.placed) arm.place(q);
+    }
   }
 
   onHello(hello) {
@@ -486,7 +514,7 @@ class Viewer {
     const robotUs = this.clock.robotUs(shownMs);
     const ageMs = robotUs === null ? null : wrapDiff(robotUs, stamp) / 1000;
     const { presentedFrames } = meta;
-    this.frames.push({ stamp, shownMs, callbackMs: now, presentedFrames, ageMs });
+    this.frames.push({ stamp, shownMs, presentedFrames, ageMs });
     if (this.frames.length > FRAME_RECORDS) this.frames.shift();
   }
 
@@ -514,6 +542,9 @@ class Viewer {
     const level = age === null ? "" : age > 200 ? "bad" : age > 100 ? "warn" : "ok";
     $("video-age").dataset.level = level;
     $("rtt").textContent = this.clock.rttMs === null ? "–" : `${this.clock.rttMs.toFixed(1)} ms`;
+    const delay = this.status?.leader_delay_ms;
+    $("leader-delay").textContent = delay === null || delay === undefined ? "–"
+      : `${delay.toFixed(1)} ms`;
     const fps = this.presentedFps();
     $("fps").textContent = fps === null ? "–" : `${fps.toFixed(1)} fps`;
     $("robot-mode").textContent = this.hello ? this.hello.mode : "–";
