@@ -149,6 +149,33 @@ async def test_an_operators_virtual_leader_moves_the_arm(setup: Setup, tmp_path:
             assert remote.leaders.bad_messages == 0
 
 
+async def test_the_page_reconnects_by_itself_with_its_pedals_up(setup: Setup) -> None:
+    async with viewer_daemon(setup, 18324) as (daemon, remote):
+        left = daemon.controls["left"]
+        async with viewer_page(remote.signalling.url, "role=operator") as (_, page):
+            pedal = "document.querySelector('.leader-arm[data-arm=left] .pedal-toggle')"
+            await until(lambda: remote.leaders.received > 20, 3.0, "leader samples arrive")
+            await page.evaluate(f"{pedal}.click()")
+            await until(lambda: left.guard.mode is ArmMode.ENGAGED, 5.0, "engaged")
+            # The robot's server goes away (a restart, or the link dies): the arm stops, and
+            # the page says so and hides its controls.
+            await remote.signalling.close()
+            await until(lambda: left.guard.mode is ArmMode.STOPPED, 1.0, "the arm stopped")
+            await page.until("window.sparkViewer.linkState === 'lost'", 10.0, "link lost")
+            assert await page.evaluate("document.getElementById('estop').hidden")
+            await remote.signalling.start()
+            # It dials again by itself, as the operator, with every pedal up.
+            await page.until("window.sparkViewer.hello?.role === 'operator'", 15.0,
+                             "the page connected again")  # fmt: skip
+            assert not await page.evaluate(f"{pedal}.checked")
+            received = remote.leaders.received
+            await until(lambda: remote.leaders.received > received + 20, 3.0, "samples again")
+            # The pedal is seen up (stopped, then idle): nothing moves before a new press.
+            assert left.guard.mode in (ArmMode.STOPPED, ArmMode.IDLE)
+            await page.evaluate(f"{pedal}.click()")
+            await until(lambda: left.guard.mode is ArmMode.ENGAGED, 5.0, "engaged again")
+
+
 def read_stamp(strip: np.ndarray) -> str:
     """The page's stamp reader on `strip` (RGB, the stamp's size) as the canvas hands it over:
     RGBA, row by row."""

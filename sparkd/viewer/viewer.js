@@ -24,6 +24,8 @@ const STAMP_HEIGHT = 2 * STAMP_BLOCK;
 const HEARTBEAT_MS = 500;
 const LEADER_PERIOD_MS = 4; // 250 Hz asked; the browser clamps timers to 4 ms at best
 const SILENT_MS = 2000; // status comes at 2 Hz: this long without an event is a dead link
+const GIVE_UP_MS = 3000; // silent this long: the link is taken for lost (aiortc says so only after ~30 s)
+const RETRY_MS = 2000; // a lost or refused link is tried again this often, as long as wanted
 const REFRESH_MS = 100; // the figures on screen; the data behind them is kept at full rate
 const CLOCK_SAMPLES = 16;
 const FRAME_RECORDS = 4096;
@@ -269,6 +271,8 @@ class Viewer {
     this.pc = null;
     this.channels = null;
     this.timers = [];
+    this.wanted = null; // {role, token} while the page should stay connected
+    this.retry = undefined; // the pending retry's timer
     this.resetSession();
     this.presented = 0; // rVFC callbacks: frames this page saw presented
     this.unreadable = 0; // presented frames whose stamp could not be read
@@ -303,9 +307,17 @@ class Viewer {
     this.config = r.ok ? await r.json() : null;
   }
 
-  /** Connect as `role` ("viewer" or "operator") with the bearer `token` (may be empty). */
+  /** Connect as `role` ("viewer" or "operator") with the bearer `token` (may be empty), and
+   * keep connecting again whenever the link is lost, until `close`. */
   async connect(role, token) {
-    this.close();
+    this.wanted = { role, token };
+    clearTimeout(this.retry);
+    return this.dial();
+  }
+
+  async dial() {
+    const { role, token } = this.wanted;
+    this.dropLink();
     this.resetSession();
     this.setLink("connecting", "connecting…");
     const pc = new RTCPeerConnection({ iceServers: [] });
@@ -334,8 +346,9 @@ class Viewer {
     const r = await fetch("/offer", { method: "POST", headers, body });
     const answer = await r.json().catch(() => ({}));
     if (!r.ok) {
-      this.close();
+      this.dropLink();
       this.setLink("refused", `refused (${r.status}): ${answer.error ?? r.statusText}`);
+      this.scheduleRetry();
       return false;
     }
     await pc.setRemoteDescription(answer);
@@ -344,7 +357,14 @@ class Viewer {
     return true;
   }
 
+  /** End the link for good (no retry). */
   close() {
+    this.wanted = null;
+    clearTimeout(this.retry);
+    this.dropLink();
+  }
+
+  dropLink() {
     for (const t of this.timers) clearInterval(t);
     this.timers = [];
     if (this.pc !== null) this.pc.close();
@@ -353,12 +373,23 @@ class Viewer {
   }
 
   lost(why) {
-    this.close();
-    // No controls without a link: an e-stop pressed now could not be sent.
-    this.role = null;
-    $("leader").hidden = true;
-    $("estop").hidden = true;
-    this.setLink("lost", `link ${why}: connect again`);
+    this.dropLink();
+    // No controls and no stale figures without a link (an e-stop pressed now could not be
+    // sent). A new link starts with every pedal up, so an arm engages only on a new press.
+    this.resetSession();
+    this.setLink("lost", `link ${why}: connecting again`);
+    this.scheduleRetry();
+  }
+
+  scheduleRetry() {
+    if (this.wanted === null) return;
+    clearTimeout(this.retry);
+    this.retry = setTimeout(() => {
+      this.dial().catch((e) => {
+        this.setLink("refused", `cannot connect: ${e.message}`);
+        this.scheduleRetry();
+      });
+    }, RETRY_MS);
   }
 
   setLink(state, text) {
@@ -533,8 +564,11 @@ class Viewer {
   }
 
   refresh() {
-    const silent = this.lastEventMs !== null && performance.now() - this.lastEventMs > SILENT_MS;
-    if (silent && this.linkState === "connected") this.setLink("silent", "robot silent");
+    const quiet = this.lastEventMs === null ? 0 : performance.now() - this.lastEventMs;
+    const silent = quiet > SILENT_MS;
+    if (quiet > GIVE_UP_MS && ["connected", "silent"].includes(this.linkState)) {
+      this.lost("silent");
+    } else if (silent && this.linkState === "connected") this.setLink("silent", "robot silent");
     else if (!silent && this.linkState === "silent") this.setLink("connected", "connected");
     const age = this.videoAgeMs();
     $("video-age").textContent = age === null ? "–" : `${age.toFixed(0)} ms`;
