@@ -53,14 +53,16 @@ class FaultPort(TcpService):
             await writer.drain()
 
 
-async def ask(host: str, request: str, port: int = FAULT_PORT) -> dict:
-    """Send one request to the fault port on `host` and return its JSON reply."""
-    reader, writer = await asyncio.open_connection(host, port, limit=1 << 26)  # `applied` is big
-    try:
-        writer.write((request + "\n").encode())
-        reply = json.loads(await reader.readline())
-    finally:
-        writer.close()
+async def ask(host: str, request: str, port: int = FAULT_PORT, timeout_s: float = 10.0) -> dict:
+    """Send one request to the fault port on `host` and return its JSON reply; TimeoutError
+    when the emulator does not answer within `timeout_s` (it is gone or stalled)."""
+    async with asyncio.timeout(timeout_s):
+        reader, writer = await asyncio.open_connection(host, port, limit=1 << 26)  # big `applied`
+        try:
+            writer.write((request + "\n").encode())
+            reply = json.loads(await reader.readline())
+        finally:
+            writer.close()
     if "error" in reply:
         raise ValueError(f"{host}: {request!r}: {reply['error']}")
     return reply
