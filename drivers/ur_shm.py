@@ -114,12 +114,17 @@ def _unflat(kind: type, values: tuple[object, ...]) -> Command | Report:
     return kind(*fields)
 
 
+READ_TRIES = 100
+"""Reads of a slot before it is taken for torn: a write takes a few µs, 100 tries ~50 µs."""
+
+
 class _Slot:
     """One seqlock slot at `offset` in `buf`: a sequence word, then the body."""
 
     def __init__(self, buf: mmap.mmap, offset: int, body: struct.Struct, kind: type) -> None:
         self._buf, self._offset, self._body, self._kind = buf, offset, body, kind
         self._seq = 0
+        self._last: Command | Report | None = None
         self.size = _SEQ.size + body.size
 
     def write(self, message: Command | Report) -> None:
@@ -129,13 +134,19 @@ class _Slot:
         _SEQ.pack_into(self._buf, self._offset, 2 * self._seq)
 
     def read(self) -> Command | Report | None:
-        """The newest message, or None before the first write."""
-        while True:
+        """The newest message, or None before the first write. A slot caught mid-write
+        `READ_TRIES` times in a row (its writer was killed, or descheduled, between the two
+        sequence words) gives the last message read whole: it carries its own time, so it
+        ages like any message that stopped coming, and the reader never spins for ever."""
+        for _ in range(READ_TRIES):
             (before,) = _SEQ.unpack_from(self._buf, self._offset)
             values = self._body.unpack_from(self._buf, self._offset + _SEQ.size)
             (after,) = _SEQ.unpack_from(self._buf, self._offset)
             if before == after and before % 2 == 0:
-                return None if before == 0 else _unflat(self._kind, values)
+                if before != 0:
+                    self._last = _unflat(self._kind, values)
+                return self._last
+        return self._last
 
 
 class Channel:
