@@ -176,7 +176,10 @@ async def _run(args: argparse.Namespace) -> dict:
     recover_on_signal(daemon)
     await daemon.run(args.duration, stop_on_signals())
     duration = clock.now() if args.duration is None else args.duration
-    return report(daemon, args.mode, args.backend, args.clock, duration)
+    result = report(daemon, args.mode, args.backend, args.clock, duration)
+    if remote is not None:
+        result["remote"] = remote.report()
+    return result
 
 
 async def _operator(args: argparse.Namespace) -> None:

@@ -97,19 +97,22 @@ class PeerSession:
         params: RemoteParams,
         on_leader: Callable[[bytes | str], None],
         on_event: Callable[[PeerSession, Event], None],
+        on_bad_event: Callable[[], None] = lambda: None,
     ) -> None:
+        """`on_bad_event`: counts a malformed event (the server keeps the count past the
+        session)."""
         self.role = role
         self.pc = peer_connection(params)
         self.channels = open_channels(self.pc)
         self.refused_control = 0
         """Messages a viewer sent on `leader` or `events` other than heartbeats: dropped."""
-        self.bad_events = 0
         self.last_heartbeat_us: int | None = None
         self.video: MediaStreamTrack | None = None
         """The camera track this peer receives, if it asked for video."""
         self.closed = False
         self._on_event = on_event
         self._on_leader = on_leader
+        self._on_bad_event = on_bad_event
         self.heard_s = time.monotonic()
         """When this peer last sent anything (`time.monotonic()`) [s]."""
         leader = self.channels["leader"]
@@ -144,7 +147,7 @@ class PeerSession:
         try:
             event = decode_event(data)
         except MessageError as e:
-            self.bad_events += 1
+            self._on_bad_event()
             log.info("%s: dropped an event: %s", self.role.value, e)
             return
         if isinstance(event, Heartbeat):

@@ -76,6 +76,22 @@ class RemoteSide:
             else:
                 self.haptics_skipped += 1
 
+    def report(self) -> dict[str, object]:
+        """The remote link's counts for the run report: what came in, what was dropped, what
+        went out and what was refused."""
+        leaders, signalling = self.leaders, self.signalling
+        return {
+            "leader_messages": leaders.received,
+            "leader_bad": leaders.bad_messages,
+            "leader_late": leaders.late,
+            "leader_out_of_order": leaders.gate.dropped,
+            "operator_estops": leaders.estops,
+            "bad_events": signalling.bad_events,
+            "haptics_sent": self.haptics_sent,
+            "haptics_skipped": self.haptics_skipped,
+            "offers_refused": {str(k): v for k, v in sorted(signalling.refused.items())},
+        }
+
     def attach(
         self,
         daemon: Daemon,

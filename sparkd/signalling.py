@@ -125,6 +125,8 @@ class Signalling:
         self.operator: PeerSession | None = None
         self.refused: collections.Counter[int] = collections.Counter()
         """Offers refused, by HTTP status."""
+        self.bad_events = 0
+        """Malformed events from any peer, dropped."""
         self.app = web.Application()
         self.app.router.add_post("/offer", self.offer)
         self.app.router.add_get("/", self.page)
@@ -185,6 +187,9 @@ class Signalling:
             return web.json_response({"error": "no virtual leader on this robot"}, status=404)
         return web.json_response(self.viewer.model_dump())
 
+    def _bad_event(self) -> None:
+        self.bad_events += 1
+
     def _refuse(self, status: int, reason: str) -> web.Response:
         self.refused[status] += 1
         log.info("offer refused (%d): %s", status, reason)
@@ -226,7 +231,9 @@ class Signalling:
         self.sessions = {s for s in self.sessions if not s.closed}
         if len(self.sessions) >= self.params.max_sessions:
             return self._refuse(503, "too many sessions")
-        session = PeerSession(offer.role, self.params, self.leaders.receive, self.on_event)
+        session = PeerSession(
+            offer.role, self.params, self.leaders.receive, self.on_event, self._bad_event
+        )
         try:
             self._add_video(session, offer.sdp)
             await session.pc.setRemoteDescription(RTCSessionDescription(offer.sdp, "offer"))

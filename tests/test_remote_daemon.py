@@ -81,6 +81,9 @@ async def test_an_operator_peer_drives_the_arms_and_silence_stops_them(setup: Se
         assert guard.mode is ArmMode.STOPPED and "leader stale" in guard_reason(daemon)
         assert haptics and set(haptics[-1].arms) == {"left", "right"}
         assert remote.leaders.bad_messages == 0 and remote.leaders.received > 25
+        counts = remote.report()  # the run report's remote section
+        assert counts["leader_messages"] == remote.leaders.received > 25
+        assert counts["haptics_sent"] > 0 and counts["leader_bad"] == counts["bad_events"] == 0
         await pc.close()
 
 
@@ -120,6 +123,9 @@ async def test_the_operators_estop_holds_the_arms_until_the_pedal_comes_up(setup
         watcher = next(s for s in remote.signalling.sessions if s.role.value == "viewer")
         await until(lambda: watcher.refused_control == 1, 2.0, "the viewer refused")
         assert guard.mode is ArmMode.ALIGNING
+        channels["events"].send("{not an event")  # counted and dropped, nothing else changes
+        await until(lambda: remote.signalling.bad_events == 1, 1.0, "the bad event counted")
+        assert guard.mode in (ArmMode.ALIGNING, ArmMode.ENGAGED)
         channels["events"].send(encode_event(EStop()))
         await until(lambda: guard.mode is ArmMode.IDLE, 1.0, "the e-stop took")
         await until(lambda: np.abs(arm.state().qd).max() < AT_REST_RAD_S, 1.0, "at rest")
@@ -132,7 +138,7 @@ async def test_the_operators_estop_holds_the_arms_until_the_pedal_comes_up(setup
         following = (ArmMode.ALIGNING, ArmMode.ENGAGED)
         await until(lambda: guard.mode in following, 1.0, "engaged again")
         operator.cancel()
-        assert remote.leaders.estops == 1
+        assert remote.leaders.estops == 1 == remote.report()["operator_estops"]
         hello = next(e for e in events if isinstance(e, Hello))
         assert hello.role == "operator" and hello.arms == ["left", "right"]
 
