@@ -54,7 +54,7 @@ test-realtime: system-test install
 system-%:
 	scripts/system-packages $*
 
-bench: install
+bench: system-test install
 	$(VENV)/bin/sparkd bench control --duration 10 --out bench
 
 # 10⁶ generated inputs through the decoders, the guard and /offer: fuzz.* in bench/results.json.

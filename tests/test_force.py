@@ -76,7 +76,7 @@ def home(setup: Setup) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def paper_term_controllers(setup: Setup) -> dict[str, ForceController]:
-    return {name: make(setup, p) for name, p in PAPER_TERM_VARIANTS.items()}
+    return {name: make(setup, p, graph_always=True) for name, p in PAPER_TERM_VARIANTS.items()}
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +97,24 @@ def test_autograd_equals_closed_form(
     out = controller.step(q_leader, q, tau, DT)
     expected = closed_form(controller.params, q_leader, q, tau, capacity)
     np.testing.assert_allclose(out.qd, expected, rtol=0, atol=1e-9)
+
+
+@settings(max_examples=examples(100), deadline=None)
+@given(st.sampled_from(sorted(PRESETS)), joints2, joints2, torque2)
+def test_a_tick_of_paper_terms_alone_skips_the_graph_and_changes_nothing(
+    setup, preset, q, q_leader, tau
+) -> None:
+    shortcut, graph = make(setup, PRESETS[preset]), make(setup, PRESETS[preset], graph_always=True)
+    a, b = shortcut.step(q_leader, q, tau, DT), graph.step(q_leader, q, tau, DT)
+    np.testing.assert_allclose(a.qd, b.qd, rtol=0, atol=1e-12)
+    assert a.terms == pytest.approx(b.terms, rel=1e-12, abs=1e-15)
+
+
+def test_the_shortcut_is_taken_where_the_extra_terms_are_slack(setup, monkeypatch) -> None:
+    controller = make(setup, PRESETS["sparkd"])
+    q = home(setup)
+    monkeypatch.setattr(controller, "_graph", None)  # a graph built now would fail the step
+    assert np.isfinite(controller.step(q, q, np.zeros((2, 6)), DT).qd).all()
 
 
 def test_closed_form_is_the_gradient_of_the_loss_by_finite_differences(capacity) -> None:
@@ -128,8 +146,8 @@ def test_closed_form_is_the_gradient_of_the_loss_by_finite_differences(capacity)
 
 def test_direct_engine_matches_torch_autograd_grad(setup: Setup) -> None:
     rng = np.random.default_rng(7)
-    fast = make(setup, PRESETS["sparkd"])
-    public = make(setup, PRESETS["sparkd"], direct_engine=False)
+    fast = make(setup, PRESETS["sparkd"], graph_always=True)
+    public = make(setup, PRESETS["sparkd"], direct_engine=False, graph_always=True)
     for _ in range(20):
         q = home(setup) + rng.normal(0, 0.5, (2, 6))
         args = (q + rng.normal(0, 0.3, (2, 6)), q, rng.normal(0, 40, (2, 6)), DT)

@@ -7,6 +7,7 @@ import contextlib
 
 from controllers.guard import ArmMode
 from drivers.base import LeaderArm, LeaderSample
+from sim.udp_relay import Direction, SignallingProxy, UdpRelay
 from sparkd.remote.operator_bridge import LinkState, OperatorBridge
 from sparkd.setup.config import Setup
 from sparkd.wiring.leaders import make_leaders
@@ -59,6 +60,42 @@ async def test_the_bridge_drives_the_arms_gets_haptics_and_reconnects(setup: Set
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
+
+
+async def test_a_link_gone_silent_without_closing_is_redialled(setup: Setup) -> None:
+    """The network drops everything while both peers keep their connection open (no close, no
+    ICE failure yet): the bridge hears nothing for its link timeout, hangs up and dials again,
+    and gets through once the network carries datagrams again."""
+    async with remote_daemon(setup, "remote-fg") as (daemon, remote):
+        relay = UdpRelay()
+        await relay.start()
+        proxy = SignallingProxy(remote.signalling.url, relay)
+        await proxy.start()
+        leaders, _ = make_leaders("scripted:demo", setup, daemon.clock)
+        gloves = {"left": RecordingGlove(), "right": RecordingGlove()}
+        bridge = OperatorBridge(proxy.url, token(remote), leaders, gloves, daemon.clock,
+                                link_timeout_s=0.5, backoff_s=(0.2, 0.4))  # fmt: skip
+        task = asyncio.create_task(bridge.run())
+        try:
+            await until(lambda: bridge.state is LinkState.UP, 10.0, "the link is up")
+            await until(lambda: bridge.haptics_received > 10, 2.0, "haptics arrive")
+            heard = bridge.haptics_received
+            relay.blackout(3.0)
+            await until(lambda: bridge.state is not LinkState.UP, 2.0, "the silence is noticed")
+            assert "silent for 0.5 s" in bridge.last_error and bridge.connects == 1
+            assert not gloves["left"].sent[-1].any()  # gloves off while down
+            assert relay.counts[Direction.TO_ROBOT].blacked_out > 0
+            await until(lambda: not relay.dark, 4.0, "the network is back")
+            await until(lambda: bridge.connects >= 2 and bridge.state is LinkState.UP, 15.0,
+                        "dialled again")  # fmt: skip
+            await until(lambda: bridge.haptics_received > heard + 10, 3.0, "haptics again")
+            assert remote.leaders.bad_messages == 0
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+            await proxy.close()
+            relay.close()
 
 
 class FreezingLeader:

@@ -57,6 +57,9 @@ class ForceController:
     term needs two arms and is left out for any other count. Construction sets torch to one
     intra-op thread for the whole process (docs/architecture.md says why); `direct_engine=False`
     differentiates through the public `torch.autograd.grad` (`controllers.force.autograd`).
+    A tick on which only the paper terms are active takes their gradient in closed form
+    (`JointTargets.closed_form`) and builds no graph; `graph_always=True` builds it anyway,
+    for the tests that hold one to the other.
     """
 
     def __init__(
@@ -66,6 +69,7 @@ class ForceController:
         bases: Sequence[tuple[Sequence[float], float]],
         floor_z_m: Sequence[float],
         direct_engine: bool = True,
+        graph_always: bool = False,
     ) -> None:
         n = len(bases)
         if n < 1 or len(floor_z_m) != n:
@@ -74,6 +78,7 @@ class ForceController:
         self.params = params
         self.n = n
         self._engine = AUTOGRAD_ENGINE if direct_engine else None
+        self._graph_always = graph_always
         self._shape = (n, 6)
         self._scale = torque_scale(params, model.column("torque_max_nm"))
         transforms = np.stack([base_transform(pos, yaw) for pos, yaw in bases])
@@ -154,18 +159,25 @@ class ForceController:
         x = self._inputs
         x.clear()
         active = [k for k, term in enumerate(self.terms) if term.active(x)]
-        if torch.is_grad_enabled():
-            losses = tuple(self.terms[k](x) for k in active)
+        if active == [0] and not self._graph_always:
+            joint_losses, grad = self._joint.closed_form(q)
+            losses: tuple[np.ndarray, ...] = (joint_losses,)
         else:
-            with torch.enable_grad():
-                losses = tuple(self.terms[k](x) for k in active)
-        grad_outputs = tuple(self.terms[k].weights for k in active)
-        qd = vjp(losses, self._theta, grad_outputs, self._engine).numpy() * -p.s_1_s
+            graphed = self._graph(active)
+            grad = vjp(graphed, self._theta, tuple(self.terms[k].weights for k in active),
+                       self._engine).numpy()  # fmt: skip
+            losses = tuple(loss.numpy(force=True) for loss in graphed)
+        qd = grad * -p.s_1_s
         if bad is not None:
             qd[bad] = np.nan
         terms = dict.fromkeys(TERM_NAMES, 0.0)
         for k, loss in zip(active, losses, strict=True):
             names = self.terms[k].names
-            weighted = (loss.numpy(force=True) * self._weights_np[k]).reshape(len(names), -1)
+            weighted = (loss * self._weights_np[k]).reshape(len(names), -1)
             terms.update(zip(names, weighted.sum(axis=1).tolist(), strict=True))
         return ForceOutput(qd=qd, m=m, tau_peak=tau_peak, terms=terms)
+
+    def _graph(self, active: list[int]) -> tuple[torch.Tensor, ...]:
+        """The losses of the `active` terms, built with gradients on."""
+        with torch.enable_grad():
+            return tuple(self.terms[k](self._inputs) for k in active)

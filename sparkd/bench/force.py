@@ -1,6 +1,7 @@
 """Benchmarks of one force-controller tick for both arms of the default setup: `force.step_us.*`
 through torch (the paper terms; the extra terms slack, then all active; the public autograd
-API) and the numpy closed form. What each measures: docs/architecture.md, "The bench".
+API), the daemon's tick with the extra terms slack (no graph), and the numpy closed form.
+What each measures: docs/architecture.md, "The bench".
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ Case = tuple[np.ndarray, np.ndarray, np.ndarray]
 """Leader angles, arm angles, residual torques; each (2, 6)."""
 
 
-def _controller(setup: Setup, preset: str, direct_engine: bool = True) -> ForceController:
+def _controller(setup: Setup, preset: str, **options: bool) -> ForceController:
+    """`preset`'s controller on the default bench; `options` as `ForceController` takes them."""
     arms = setup.scene.arms
     top = setup.scene.table.top_z_m
     return ForceController(
@@ -31,7 +33,7 @@ def _controller(setup: Setup, preset: str, direct_engine: bool = True) -> ForceC
         setup.robot,
         bases=[(a.base_pos_m, a.base_yaw_rad) for a in arms],
         floor_z_m=[top - a.base_pos_m[2] for a in arms],
-        direct_engine=direct_engine,
+        **options,
     )
 
 
@@ -71,9 +73,10 @@ def bench_force(
         ]
 
     cases, crowded_cases = draw(start), draw(crowded_q)
-    paper = _controller(setup, "paper")
-    terms = _controller(setup, "sparkd")
-    public = _controller(setup, "paper", direct_engine=False)
+    paper = _controller(setup, "paper", graph_always=True)
+    terms = _controller(setup, "sparkd", graph_always=True)
+    shortcut = _controller(setup, "sparkd")
+    public = _controller(setup, "paper", direct_engine=False, graph_always=True)
     capacity = setup.robot.column("torque_max_nm")
     dt = 1.0 / setup.control.rate_hz
 
@@ -87,6 +90,7 @@ def bench_force(
         "force.step_us.torch": (step(paper), cases),
         "force.step_us.torch_terms": (step(terms), cases),
         "force.step_us.torch_terms_active": (step(crowded), crowded_cases),
+        "force.step_us.sparkd_slack": (step(shortcut), cases),
         "force.step_us.closed_form": (baseline, cases),
         "force.step_us.torch_autograd_grad": (step(public), cases),
     }

@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import multiprocessing
+import os
 import time
 from multiprocessing.connection import Connection
 
@@ -212,7 +213,10 @@ def _entry(samples: Samples, unit: str, scale: float) -> dict[str, object]:
 def _peers_process(
     conn: Connection, setup_json: str, url: str, tokens: dict[str, str | None]
 ) -> None:
-    """The peers' process: an operator and a viewer on the robot at `url` (`_peers`)."""
+    """The peers' process: an operator and a viewer on the robot at `url` (`_peers`). It runs
+    at the lowest priority: on the robot PC the peers are other machines, so what they take
+    here is the bench host's, not the robot's, and the robot's process comes first."""
+    os.nice(19)
     asyncio.run(_peers(conn, Setup.model_validate_json(setup_json), url, tokens))
 
 

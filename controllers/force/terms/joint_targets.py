@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from controllers.force.kinematics import DTYPE
@@ -26,3 +27,10 @@ class JointTargets:
 
     def __call__(self, x: TermInputs) -> torch.Tensor:
         return (x.theta - self.targets).square()
+
+    def closed_form(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The losses at `q` and the gradient of Σ weights·losses, 2·Σ weights·(q − targets),
+        in numpy: the targets are constants, so no graph is needed when this term is alone
+        in the objective. Shapes (2, n, 6) and (n, 6)."""
+        diff = q - self.targets.numpy()
+        return np.square(diff), 2.0 * (self.weights.numpy() * diff).sum(axis=0)
