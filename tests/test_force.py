@@ -101,7 +101,7 @@ def test_autograd_equals_closed_form(
 
 @settings(max_examples=examples(100), deadline=None)
 @given(st.sampled_from(sorted(PRESETS)), joints2, joints2, torque2)
-def test_a_tick_of_paper_terms_alone_skips_the_graph_and_changes_nothing(
+def test_every_preset_s_closed_forms_equal_its_autograd_graph(
     setup, preset, q, q_leader, tau
 ) -> None:
     shortcut, graph = make(setup, PRESETS[preset]), make(setup, PRESETS[preset], graph_always=True)
@@ -110,11 +110,11 @@ def test_a_tick_of_paper_terms_alone_skips_the_graph_and_changes_nothing(
     assert a.terms == pytest.approx(b.terms, rel=1e-12, abs=1e-15)
 
 
-def test_the_shortcut_is_taken_where_the_extra_terms_are_slack(setup, monkeypatch) -> None:
-    controller = make(setup, PRESETS["sparkd"])
-    q = home(setup)
+def test_no_tick_builds_a_graph_even_with_every_term_active(setup, monkeypatch) -> None:
+    controller, q = crowded(setup)
     monkeypatch.setattr(controller, "_graph", None)  # a graph built now would fail the step
-    assert np.isfinite(controller.step(q, q, np.zeros((2, 6)), DT).qd).all()
+    out = controller.step(q, q, np.zeros((2, 6)), DT)
+    assert np.isfinite(out.qd).all() and out.terms["floor"] > 0 and out.terms["clearance"] > 0
 
 
 def test_closed_form_is_the_gradient_of_the_loss_by_finite_differences(capacity) -> None:
@@ -336,7 +336,7 @@ def only(term: str) -> ForceParams:
     return PRESETS["sparkd"].model_copy(update={k: v for k, v in NO_EXTRAS.items() if k != keep})
 
 
-def crowded(setup: Setup) -> tuple[ForceController, np.ndarray]:
+def crowded(setup: Setup, **options: bool) -> tuple[ForceController, np.ndarray]:
     """The sparkd controller with the arms 10 cm apart, the floor plane at the TCPs and the
     pans 0.2 rad past their margin: every extra term active at the pose returned."""
     q = home(setup)
@@ -344,14 +344,15 @@ def crowded(setup: Setup) -> tuple[ForceController, np.ndarray]:
     tcp_z = DHChain(setup.robot).tcp_position(q[0])[2]
     yaw = setup.scene.arms[0].base_yaw_rad
     bases = [((-0.05, 0.0, 0.75), yaw), ((0.05, 0.0, 0.75), yaw)]
-    return make(setup, PRESETS["sparkd"], bases=bases, floor=[tcp_z, tcp_z]), q
+    return make(setup, PRESETS["sparkd"], bases=bases, floor=[tcp_z, tcp_z], **options), q
 
 
 @pytest.fixture(scope="module")
 def lean_and_full(setup: Setup) -> tuple[ForceController, ForceController, np.ndarray]:
-    """The crowded controller, and one that builds every term into every graph."""
+    """The crowded controller (closed forms, slack terms left out), and one that builds every
+    term into every tick's torch graph (the reference)."""
     lean, q = crowded(setup)
-    full, _ = crowded(setup)
+    full, _ = crowded(setup, graph_always=True)
     for term in full.terms:
         term.active = lambda x: True  # type: ignore[method-assign]
     return lean, full, q
@@ -361,13 +362,45 @@ def lean_and_full(setup: Setup) -> tuple[ForceController, ForceController, np.nd
 @given(
     st.lists(st.floats(-0.3, 0.3), min_size=12, max_size=12).map(lambda v: np.reshape(v, (2, 6)))
 )
-def test_slack_terms_left_out_of_the_graph_change_nothing(lean_and_full, dq) -> None:
+def test_the_closed_forms_equal_autograd_with_the_terms_on_and_off(lean_and_full, dq) -> None:
     lean, full, q0 = lean_and_full
     q = q0 + dq  # the terms switch on and off across these poses
     tau = np.full((2, 6), 7.0)
     a, b = lean.step(q + 0.1, q, tau, DT), full.step(q + 0.1, q, tau, DT)
-    np.testing.assert_allclose(a.qd, b.qd, rtol=0, atol=1e-12)
-    assert a.terms == pytest.approx(b.terms, abs=1e-15)
+    np.testing.assert_allclose(a.qd, b.qd, rtol=0, atol=1e-9)
+    assert a.terms == pytest.approx(b.terms, rel=1e-9, abs=1e-15)
+
+
+@settings(max_examples=examples(100), deadline=None)
+@given(joints2)
+def test_the_points_jacobians_are_their_finite_differences(lean_and_full, q) -> None:
+    lean, _, _ = lean_and_full
+    x = lean._inputs
+
+    def at(theta: np.ndarray) -> np.ndarray:
+        x.q[...] = theta
+        x.clear()
+        return x.point_array().copy()
+
+    at(q)
+    jac = x.jacobians().copy()
+    eps = 1e-6
+    for arm, joint in np.ndindex(2, 6):
+        dq = np.zeros((2, 6))
+        dq[arm, joint] = eps
+        numeric = (at(q + dq) - at(q - dq)) / (2 * eps)
+        np.testing.assert_allclose(jac[arm, :, :, joint], numeric[arm], atol=1e-7)
+        assert not numeric[1 - arm].any()  # one arm's joints never move the other's points
+
+
+def test_a_term_with_no_closed_form_goes_through_autograd(setup: Setup) -> None:
+    controller, q = crowded(setup)
+    reference, _ = crowded(setup, graph_always=True)
+    del controller._closed[len(controller.terms) - 1]  # the joint-limit term: autograd only
+    tau = np.full((2, 6), 7.0)
+    a, b = controller.step(q + 0.1, q, tau, DT), reference.step(q + 0.1, q, tau, DT)
+    assert a.terms["joint_limits"] > 0
+    np.testing.assert_allclose(a.qd, b.qd, rtol=0, atol=1e-9)
 
 
 def test_every_term_is_active_when_crowded(setup: Setup) -> None:

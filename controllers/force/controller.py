@@ -1,8 +1,10 @@
-"""`ForceController`: SPARK-Remote-FC's optimisation, batched over the arms in one torch graph.
+"""`ForceController`: SPARK-Remote-FC's optimisation, batched over the arms.
 
 qd = −s·∇θ loss [rad/s], shape (n, 6), over the paper terms and the extra terms
-(`controllers.force.terms`); what needs no gradient (filter, M, targets) is numpy
-(`closed_form`). The loss, the sign of τ and why one torch thread: docs/architecture.md.
+(`controllers.force.terms`), each term's gradient in closed form (numpy, through the points'
+Jacobians) with its torch graph as the reference; what needs no gradient (filter, M,
+targets) is numpy (`closed_form`). The loss, the sign of τ, why closed forms by default and
+why one torch thread: docs/architecture.md.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from controllers.force.closed_form import deadband, ramp, torque_scale
 from controllers.force.kinematics import DTYPE, TorchChain, base_transform
 from controllers.force.params import ForceParams
 from controllers.force.terms import (
+    AnalyticTerm,
     ArmClearance,
     JointLimitMargin,
     JointTargets,
@@ -57,9 +60,10 @@ class ForceController:
     term needs two arms and is left out for any other count. Construction sets torch to one
     intra-op thread for the whole process (docs/architecture.md says why); `direct_engine=False`
     differentiates through the public `torch.autograd.grad` (`controllers.force.autograd`).
-    A tick on which only the paper terms are active takes their gradient in closed form
-    (`JointTargets.closed_form`) and builds no graph; `graph_always=True` builds it anyway,
-    for the tests that hold one to the other.
+    Every term here has its gradient in closed form too (`AnalyticTerm`), through the
+    Jacobians of the watched points, and that is what runs; only a term without one is
+    differentiated through a torch graph. `graph_always=True` builds the graph of every active
+    term instead, the reference that the tests hold the closed forms to.
     """
 
     def __init__(
@@ -93,6 +97,8 @@ class ForceController:
             margin = params.joint_limit_margin_rad
             terms.append(JointLimitMargin(params.joint_limit_weight, model, margin, n))
         self.terms: tuple[Term, ...] = tuple(terms)
+        self._closed = {k: t for k, t in enumerate(terms) if isinstance(t, AnalyticTerm)}
+        """The terms with a closed-form gradient, by index: they need no graph."""
         self._theta = torch.zeros(n, 6, dtype=DTYPE, requires_grad=True)
         self._inputs = TermInputs(self._theta, TorchChain(model), DHChain(model), transforms)
         # numpy views of the graph's inputs: written in place each tick, no torch op needed
@@ -159,19 +165,24 @@ class ForceController:
         x = self._inputs
         x.clear()
         active = [k for k, term in enumerate(self.terms) if term.active(x)]
-        if active == [0] and not self._graph_always:
-            joint_losses, grad = self._joint.closed_form(q)
-            losses: tuple[np.ndarray, ...] = (joint_losses,)
-        else:
-            graphed = self._graph(active)
-            grad = vjp(graphed, self._theta, tuple(self.terms[k].weights for k in active),
-                       self._engine).numpy()  # fmt: skip
-            losses = tuple(loss.numpy(force=True) for loss in graphed)
+        closed = {} if self._graph_always else self._closed
+        grad = np.zeros(self._shape)
+        losses: dict[int, np.ndarray] = {}
+        for k in active:
+            if k in closed:
+                losses[k], term_grad = closed[k].closed_form(x)
+                grad += term_grad
+        graphed = [k for k in active if k not in closed]
+        if graphed:
+            built = self._graph(graphed)
+            weights = tuple(self.terms[k].weights for k in graphed)
+            grad += vjp(built, self._theta, weights, self._engine).numpy()
+            losses.update(zip(graphed, (loss.numpy(force=True) for loss in built), strict=True))
         qd = grad * -p.s_1_s
         if bad is not None:
             qd[bad] = np.nan
         terms = dict.fromkeys(TERM_NAMES, 0.0)
-        for k, loss in zip(active, losses, strict=True):
+        for k, loss in losses.items():
             names = self.terms[k].names
             weighted = (loss * self._weights_np[k]).reshape(len(names), -1)
             terms.update(zip(names, weighted.sum(axis=1).tolist(), strict=True))

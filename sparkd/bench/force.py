@@ -1,6 +1,7 @@
 """Benchmarks of one force-controller tick for both arms of the default setup: `force.step_us.*`
 through torch (the paper terms; the extra terms slack, then all active; the public autograd
-API), the daemon's tick with the extra terms slack (no graph), and the numpy closed form.
+API); the daemon's own path, every term's gradient in closed form (the extra terms slack,
+then all active); and the numpy closed form of the paper terms alone.
 What each measures: docs/architecture.md, "The bench".
 """
 
@@ -37,7 +38,9 @@ def _controller(setup: Setup, preset: str, **options: bool) -> ForceController:
     )
 
 
-def _crowded(setup: Setup, start: np.ndarray) -> tuple[ForceController, np.ndarray]:
+def _crowded(
+    setup: Setup, start: np.ndarray, **options: bool
+) -> tuple[ForceController, np.ndarray]:
     """The `sparkd` controller where every extra term is active, and the pose it is active at:
     the arms 10 cm apart, the floor plane at the TCPs, the pans 0.2 rad past their margin."""
     q = start.copy()
@@ -49,6 +52,7 @@ def _crowded(setup: Setup, start: np.ndarray) -> tuple[ForceController, np.ndarr
         setup.robot,
         bases=[((-0.05, 0.0, 0.75), yaw), ((0.05, 0.0, 0.75), yaw)],
         floor_z_m=[tcp_z, tcp_z],
+        **options,
     )
     return controller, q
 
@@ -60,7 +64,8 @@ def bench_force(
     setup = load_setup(DEFAULT_SETUP) if setup is None else setup
     rng = np.random.default_rng(0)
     start = np.array([a.start_q_rad for a in setup.scene.arms])
-    crowded, crowded_q = _crowded(setup, start)
+    crowded_graph, crowded_q = _crowded(setup, start, graph_always=True)
+    crowded, _ = _crowded(setup, start)
 
     def draw(q0: np.ndarray) -> list[Case]:
         return [
@@ -89,8 +94,9 @@ def bench_force(
     runs: dict[str, tuple[Callable[[Case], object], list[Case]]] = {
         "force.step_us.torch": (step(paper), cases),
         "force.step_us.torch_terms": (step(terms), cases),
-        "force.step_us.torch_terms_active": (step(crowded), crowded_cases),
-        "force.step_us.sparkd_slack": (step(shortcut), cases),
+        "force.step_us.torch_terms_active": (step(crowded_graph), crowded_cases),
+        "force.step_us.terms_slack": (step(shortcut), cases),
+        "force.step_us.terms_active": (step(crowded), crowded_cases),
         "force.step_us.closed_form": (baseline, cases),
         "force.step_us.torch_autograd_grad": (step(public), cases),
     }

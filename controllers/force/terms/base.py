@@ -3,20 +3,19 @@
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import torch
 
 from controllers.force.kinematics import POINT_FRAMES, TorchChain
-from controllers.kinematics import DHChain
-
-Point = tuple[float, float, float]
+from controllers.kinematics import DHChain, Point, Rotation
 
 
 class TermInputs:
     """What the terms of one tick see. The world points are computed once, on first use: in
-    floats by `DHChain` for `Term.active`, in torch (in the graph) for the losses."""
+    floats by `DHChain` for `Term.active` and the closed forms (with their Jacobians), in torch
+    (in the graph) for the autograd losses."""
 
     def __init__(
         self, theta: torch.Tensor, chain: TorchChain, dh: DHChain, bases: np.ndarray
@@ -33,12 +32,17 @@ class TermInputs:
             (float(b[0, 0]), float(b[1, 0]), float(b[0, 3]), float(b[1, 3]), float(b[2, 3]))
             for b in bases
         ]
+        self._yaw = np.array([(p[0], p[1]) for p in self._placements])
+        """cos and sin of each base's yaw. Shape (n, 2)."""
         self._points: torch.Tensor | None = None
         self._world: list[list[Point]] | None = None
+        self._walks: list[list[tuple[Rotation, Point]]] = []
+        self._point_array: np.ndarray | None = None
+        self._jacobians: np.ndarray | None = None
 
     def clear(self) -> None:
         """Forget the last tick's points."""
-        self._points = self._world = None
+        self._points = self._world = self._point_array = self._jacobians = None
 
     def points(self) -> torch.Tensor:
         """The `POINT_FRAMES` of every arm in the world [m], in the graph. Shape (n, 3, 3)."""
@@ -50,9 +54,10 @@ class TermInputs:
         """The same points in floats, from `DHChain` outside the graph [m], per arm. A few
         dozen floats are faster in plain Python than through numpy calls."""
         if self._world is None:
-            self._world = []
+            self._world, self._walks = [], []
             for q, (c, s, x, y, z) in zip(self.q, self._placements, strict=True):
                 frames = self.dh.walk(q)
+                self._walks.append(frames)
                 self._world.append(
                     [
                         (c * px - s * py + x, s * px + c * py + y, pz + z)
@@ -60,6 +65,31 @@ class TermInputs:
                     ]
                 )
         return self._world
+
+    def point_array(self) -> np.ndarray:
+        """`world_points` as one array [m]. Shape (n, 3, 3)."""
+        if self._point_array is None:
+            self._point_array = np.array(self.world_points())
+        return self._point_array
+
+    def jacobians(self) -> np.ndarray:
+        """∂p/∂θ of every arm's `POINT_FRAMES` origins in the world [m/rad], outside the graph.
+        Column j of a point p is z_j × (p − o_j), joint j + 1 turning about frame j's z axis
+        at its origin (zero for a point on that axis, so no joint past a point moves it);
+        then turned by the base's yaw. Shape (n, 3 points, 3 xyz, 6 joints)."""
+        if self._jacobians is None:
+            self.world_points()
+            axes = np.array([[(r[2], r[5], r[8]) for r, _ in walk[:6]] for walk in self._walks])
+            origins = np.array([[o for _, o in walk[:6]] for walk in self._walks])
+            points = np.array([[walk[f][1] for f in POINT_FRAMES] for walk in self._walks])
+            d = points[:, :, None, :] - origins[:, None, :, :]  # (n, 3, 6, 3)
+            z = axes[:, None, :, :]
+            jx = z[..., 1] * d[..., 2] - z[..., 2] * d[..., 1]
+            jy = z[..., 2] * d[..., 0] - z[..., 0] * d[..., 2]
+            jz = z[..., 0] * d[..., 1] - z[..., 1] * d[..., 0]
+            c, s = self._yaw[:, 0, None, None], self._yaw[:, 1, None, None]
+            self._jacobians = np.stack((c * jx - s * jy, s * jx + c * jy, jz), axis=2)
+        return self._jacobians
 
 
 class Term(Protocol):
@@ -84,4 +114,16 @@ class Term(Protocol):
 
     def __call__(self, x: TermInputs) -> torch.Tensor:
         """Unweighted losses, shape that of `weights`."""
+        ...
+
+
+@runtime_checkable
+class AnalyticTerm(Term, Protocol):
+    """A term that also gives its gradient in closed form, in numpy, outside the graph: the
+    controller's default path (docs/architecture.md says why). Its torch losses stay the
+    reference that the tests hold the closed form to."""
+
+    def closed_form(self, x: TermInputs) -> tuple[np.ndarray, np.ndarray]:
+        """The unweighted losses (as `__call__` gives them) and ∂(Σ weights·losses)/∂θ [per
+        rad], shape (n, 6)."""
         ...

@@ -28,6 +28,7 @@ class ArmClearance:
             diff[row, i], diff[row, j] = 1.0, -1.0
         self._diff = torch.from_numpy(diff)
         self.weights = torch.full((len(pairs),), weight, dtype=DTYPE)
+        self._weights_np = self.weights.numpy().reshape(k, k)
 
     def active(self, x: TermInputs) -> bool:
         arm_a, arm_b = x.world_points()
@@ -37,3 +38,17 @@ class ArmClearance:
         gaps = self._diff @ x.points().view(2 * len(POINT_FRAMES), 3)
         dist = torch.linalg.vector_norm(gaps, dim=1)
         return (self.d_min_m - dist).clamp_min(0.0).square()
+
+    def closed_form(self, x: TermInputs) -> tuple[np.ndarray, np.ndarray]:
+        """relu(d_min − d)² per pair and its gradient: for gap g = p_a − p_b at distance d,
+        ∂/∂g = −2·w·relu(d_min − d)·g/d, into arm 0 through J_a and arm 1 through −J_b."""
+        points, jac = x.point_array(), x.jacobians()
+        gaps = points[0][:, None, :] - points[1][None, :, :]  # (3 of arm 0, 3 of arm 1, xyz)
+        dist = np.sqrt(np.square(gaps).sum(axis=2))
+        short = np.maximum(self.d_min_m - dist, 0.0)
+        unit = np.divide(gaps, dist[..., None], out=np.zeros_like(gaps), where=dist[..., None] > 0)
+        pull = (-2.0 * self._weights_np * short)[..., None] * unit
+        grad = np.stack((
+            np.einsum("ijc,icq->q", pull, jac[0]), -np.einsum("ijc,jcq->q", pull, jac[1]),
+        ))  # fmt: skip
+        return np.square(short).ravel(), grad

@@ -23,9 +23,16 @@ class JointLimitMargin:
         """Distance from the middle at which the term starts [rad]. Shape (6,)."""
         self._mid, self._reach = torch.from_numpy(self.mid), torch.from_numpy(self.reach)
         self.weights = torch.full((n, 6), weight, dtype=DTYPE)
+        self._weights_np = self.weights.numpy()
 
     def active(self, x: TermInputs) -> bool:
         return bool((np.abs(x.q - self.mid) > self.reach).any())
 
     def __call__(self, x: TermInputs) -> torch.Tensor:
         return ((x.theta - self._mid).abs() - self._reach).clamp_min(0.0).square()
+
+    def closed_form(self, x: TermInputs) -> tuple[np.ndarray, np.ndarray]:
+        """relu(|θ − mid| − reach)² and its gradient 2·w·relu(…)·sign(θ − mid)."""
+        off = x.q - self.mid
+        over = np.maximum(np.abs(off) - self.reach, 0.0)
+        return np.square(over), 2.0 * self._weights_np * over * np.sign(off)

@@ -28,9 +28,8 @@ class JointTargets:
     def __call__(self, x: TermInputs) -> torch.Tensor:
         return (x.theta - self.targets).square()
 
-    def closed_form(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The losses at `q` and the gradient of Σ weights·losses, 2·Σ weights·(q − targets),
-        in numpy: the targets are constants, so no graph is needed when this term is alone
-        in the objective. Shapes (2, n, 6) and (n, 6)."""
-        diff = q - self.targets.numpy()
+    def closed_form(self, x: TermInputs) -> tuple[np.ndarray, np.ndarray]:
+        """The losses and the gradient 2·Σ weights·(θ − targets) (the targets are constants of
+        the objective). Shapes (2, n, 6) and (n, 6)."""
+        diff = x.q - self.targets.numpy()
         return np.square(diff), 2.0 * (self.weights.numpy() * diff).sum(axis=0)
