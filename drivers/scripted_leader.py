@@ -42,13 +42,17 @@ class LeaderScript:
 
 
 class ScriptedLeader:
-    """A `LeaderArm` that plays a `LeaderScript` on `clock`, at `rate_hz` samples per second."""
+    """A `LeaderArm` that plays a `LeaderScript` on `clock`, at `rate_hz` samples per second.
+
+    The script's time starts at the first reading, not at construction: a daemon that takes
+    seconds to open its arms (the UR link workers) first sees the script's start, its pedal
+    still up, as it would see a real operator's."""
 
     def __init__(self, script: LeaderScript, clock: Clock, rate_hz: float = 1000.0) -> None:
         self.script = script
         self.clock = clock
         self.rate_hz = rate_hz
-        self._start_s = clock.now()
+        self._start_s: float | None = None
         self._last: LeaderSample | None = None
 
     @property
@@ -56,7 +60,10 @@ class ScriptedLeader:
         return 0
 
     def latest(self) -> LeaderSample | None:
-        seq = math.floor((self.clock.now() - self._start_s) * self.rate_hz + 1e-9)
+        now = self.clock.now()
+        if self._start_s is None:
+            self._start_s = now
+        seq = math.floor((now - self._start_s) * self.rate_hz + 1e-9)
         t_s = seq / self.rate_hz
         if seq < 0 or _inside(t_s, self.script.silent):
             return self._last

@@ -8,6 +8,7 @@ forces that acted during the last step, and q, qd and the TCP pose are the state
 
 from __future__ import annotations
 
+import collections
 import math
 from collections.abc import Sequence
 
@@ -97,7 +98,12 @@ class MujocoArm:
         so a held speed is reached without steady error, as UR's speed loop does."""
         self._weight_n, self._payload_com = _payload(model, names)
         self._tcp_offset: XYZ = (0.0, 0.0, robot.tool.tcp_offset_m)
-        self._force_limit_n2 = limits.tool_force_n**2
+        self._force_limit_n = limits.tool_force_n
+        steps = max(1, round(limits.force_window_s / model.opt.timestep))
+        self._force_window: collections.deque[float] = collections.deque(maxlen=steps)
+        """The TCP force's norm in each step since the check (re)started, at most a window's
+        worth [N]: a check just started averages over what it has."""
+        self._force_sum = 0.0
         self._torque_limit_nm: tuple[float, ...] = tuple(
             limits.joint_torque_nm
             if limits.joint_torque_nm is not None
@@ -173,6 +179,8 @@ class MujocoArm:
             return
         self._safety = SafetyMode.NORMAL
         self._hold_q = None
+        self._force_window.clear()  # the safety system's check starts afresh
+        self._force_sum = 0.0
         self._speed = [0.0] * 6
         self._target = [0.0] * 6
         self._ramping = False
@@ -215,7 +223,8 @@ class MujocoArm:
 
     def sense(self, touching: bool) -> None:
         """Take the wrist sensor's reading and the residual torques of the step just taken and
-        trip a protective stop on them; `touching`: the world had contacts in that step
+        trip a protective stop on them: the TCP force's norm averaged over the force window,
+        a joint's residual torque as it is; `touching`: the world had contacts in that step
         (without, the residual torques are zero and need no work).
 
         Per step only the stop check runs, in plain floats (a numpy call costs microseconds
@@ -225,7 +234,11 @@ class MujocoArm:
         up = quat_rotate(quat_conj(self._flange_quat), _UP)
         weight = self._weight_n
         fx, fy, fz = weight * up[0] - ft[0], weight * up[1] - ft[1], weight * up[2] - ft[2]
-        tripped = fx * fx + fy * fy + fz * fz > self._force_limit_n2
+        window = self._force_window
+        force = math.sqrt(fx * fx + fy * fy + fz * fz)
+        self._force_sum += force - (window[0] if len(window) == window.maxlen else 0.0)
+        window.append(force)
+        tripped = self._force_sum > self._force_limit_n * len(window)
         if touching:
             self._contact_torque = torque = self._contact_qfrc.tolist()
             limits = zip(torque, self._torque_limit_nm, strict=True)

@@ -38,6 +38,10 @@ class ProtectiveStopLimits(_Spec):
 
     tool_force_n: float = Field(default=150.0, gt=0)
     """Norm of the external TCP force that trips a stop [N] (UR's default tool force limit)."""
+    force_window_s: float = Field(default=0.05, gt=0, le=0.25)
+    """The force check reads the TCP force's norm averaged over this last stretch [s]: a
+    model of the safety system's filtering, the same for every follower
+    (docs/architecture.md, "The e-stop bench", says why 50 ms)."""
     joint_torque_nm: Vec6 | None = None
     """Residual torque per joint that trips a stop [N·m]; None uses the joints' torque limits."""
 

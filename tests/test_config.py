@@ -39,6 +39,26 @@ def test_a_bad_value_names_file_field_and_value(tmp_path: Path) -> None:
     assert "-28.0" in str(e.value)
 
 
+@pytest.mark.parametrize(
+    ("override", "named"),
+    [("force_max_n = 3.0", "force_max_n (3.0 N) must exceed force_min_n"),
+     ('force_source = "elbow"', "force_source: Input should be 'ft' or 'joint_torque'"),
+     ("compliance_m_per_n = -1.0", "compliance_m_per_n: Value error, must be a finite number")],
+)  # fmt: skip
+def test_a_bad_force_override_is_refused_when_the_setup_loads(
+    tmp_path: Path, override: str, named: str
+) -> None:
+    d = _copy_configs(tmp_path)
+    text = (
+        d / "sim.toml"
+    ).read_text() + f"\n[force]\nenabled = true\noverrides = {{ {override} }}\n"
+    (d / "sim.toml").write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_setup(d / "sim.toml")
+    assert str(e.value).startswith(f"{d / 'sim.toml'}: force: overrides of preset 'sparkd': ")
+    assert named in str(e.value)
+
+
 def test_an_unknown_or_missing_field_is_named(tmp_path: Path) -> None:
     d = _copy_configs(tmp_path)
     text = (d / "sim.toml").read_text().replace("tool_force_n = 150.0", "tool_forse_n = 150.0")

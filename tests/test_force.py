@@ -19,6 +19,7 @@ from pydantic import ValidationError
 from controllers.force import PRESET_NAMES, PRESETS, ForceParams
 from controllers.force.autograd import AUTOGRAD_ENGINE, vjp
 from controllers.force.closed_form import closed_form, deadband
+from controllers.force.contact_force import estimate_tcp_force
 from controllers.force.controller import TERM_NAMES, ForceController
 from controllers.force.kinematics import POINT_FRAMES, TorchChain, base_transform
 from controllers.kinematics import DHChain
@@ -31,7 +32,7 @@ PAPER_TERM_VARIANTS = {
     "paper": PRESETS["paper"],
     "spark-repo": PRESETS["spark-repo"],
     "spark-site": PRESETS["spark-site"],
-    "sparkd paper terms": PRESETS["sparkd"].model_copy(update=NO_EXTRAS),
+    "sparkd-torque paper terms": PRESETS["sparkd-torque"].model_copy(update=NO_EXTRAS),
     "paper deadband normalised flipped": PRESETS["paper"].model_copy(
         update={
             "tau_min_nm": 5.0,
@@ -47,6 +48,9 @@ angles = st.floats(-2 * math.pi, 2 * math.pi)
 torques = st.floats(-120.0, 120.0)
 joints2 = st.lists(angles, min_size=12, max_size=12).map(lambda v: np.reshape(v, (2, 6)))
 torque2 = st.lists(torques, min_size=12, max_size=12).map(lambda v: np.reshape(v, (2, 6)))
+force2 = st.lists(st.floats(-60.0, 60.0), min_size=6, max_size=6).map(
+    lambda v: np.reshape(v, (2, 3))
+)
 offsets2 = st.lists(st.floats(-3.0, 3.0), min_size=12, max_size=12).map(
     lambda v: np.reshape(v, (2, 6))
 )
@@ -100,12 +104,12 @@ def test_autograd_equals_closed_form(
 
 
 @settings(max_examples=examples(100), deadline=None)
-@given(st.sampled_from(sorted(PRESETS)), joints2, joints2, torque2)
+@given(st.sampled_from(sorted(PRESETS)), joints2, joints2, torque2, force2)
 def test_every_preset_s_closed_forms_equal_its_autograd_graph(
-    setup, preset, q, q_leader, tau
+    setup, preset, q, q_leader, tau, force
 ) -> None:
     shortcut, graph = make(setup, PRESETS[preset]), make(setup, PRESETS[preset], graph_always=True)
-    a, b = shortcut.step(q_leader, q, tau, DT), graph.step(q_leader, q, tau, DT)
+    a, b = shortcut.step(q_leader, q, tau, DT, force), graph.step(q_leader, q, tau, DT, force)
     np.testing.assert_allclose(a.qd, b.qd, rtol=0, atol=1e-12)
     assert a.terms == pytest.approx(b.terms, rel=1e-12, abs=1e-15)
 
@@ -146,8 +150,8 @@ def test_closed_form_is_the_gradient_of_the_loss_by_finite_differences(capacity)
 
 def test_direct_engine_matches_torch_autograd_grad(setup: Setup) -> None:
     rng = np.random.default_rng(7)
-    fast = make(setup, PRESETS["sparkd"], graph_always=True)
-    public = make(setup, PRESETS["sparkd"], direct_engine=False, graph_always=True)
+    fast = make(setup, PRESETS["sparkd-torque"], graph_always=True)
+    public = make(setup, PRESETS["sparkd-torque"], direct_engine=False, graph_always=True)
     for _ in range(20):
         q = home(setup) + rng.normal(0, 0.5, (2, 6))
         args = (q + rng.normal(0, 0.3, (2, 6)), q, rng.normal(0, 40, (2, 6)), DT)
@@ -200,7 +204,7 @@ def test_reported_paper_terms_are_the_weighted_losses(setup: Setup) -> None:
 
 @pytest.mark.parametrize(
     ("preset", "ceiling"),
-    [("paper", 1.0), ("spark-repo", 0.99), ("spark-site", 1.0), ("sparkd", 0.95)],
+    [("paper", 1.0), ("spark-repo", 0.99), ("spark-site", 1.0), ("sparkd-torque", 0.95)],
 )
 def test_m_saturates_at_its_ceiling(setup: Setup, preset: str, ceiling: float) -> None:
     tau = np.full((2, 6), 1e4)
@@ -220,12 +224,12 @@ def test_per_joint_normalisation_weighs_wrists_by_capacity(setup: Setup) -> None
     tau = np.zeros((2, 6))
     tau[0, 4] = 28.0 * 30.0 / 150.0  # a 28 N·m wrist at a fifth of its capacity
     tau[1, 1] = 30.0  # a 150 N·m shoulder at a fifth of its capacity
-    out = make(setup, PRESETS["sparkd"]).step(home(setup), home(setup), tau, DT)
+    out = make(setup, PRESETS["sparkd-torque"]).step(home(setup), home(setup), tau, DT)
     np.testing.assert_allclose(out.m, [(30 - 10) / 50] * 2, atol=1e-12)
 
 
 @pytest.mark.parametrize(
-    ("preset", "tau_nm"), [("spark-repo", 11.9), ("spark-site", 4.9), ("sparkd", 1.0)]
+    ("preset", "tau_nm"), [("spark-repo", 11.9), ("spark-site", 4.9), ("sparkd-torque", 1.0)]
 )
 def test_torque_below_tau_min_gives_the_pure_follower(
     setup: Setup, preset: str, tau_nm: float
@@ -304,9 +308,111 @@ def test_paper_torque_term_backs_out_of_contact(setup: Setup, q, tau) -> None:
 def test_sparkd_torque_term_backs_out_of_contact(setup: Setup) -> None:
     tau = np.zeros((2, 6))
     tau[0, 1], tau[0, 2], tau[1, 3] = 40.0, -25.0, 8.0
-    out = make(setup, PRESETS["sparkd"]).step(home(setup), home(setup), tau, DT)
+    out = make(setup, PRESETS["sparkd-torque"]).step(home(setup), home(setup), tau, DT)
     assert ((out.qd * tau).sum(axis=1) < 0).all()
     assert out.qd[0, 0] == 0.0  # only joints over the deadband move
+
+
+# --- the contact-force budget (newtons at the TCP) ----------------------------------------------
+
+BUDGET = PRESETS["sparkd"]
+ESTIMATED = BUDGET.model_copy(update={"force_source": "joint_torque", "torque_lowpass_s": 0.0})
+
+
+def poses(setup: Setup, count: int, seed: int) -> list[np.ndarray]:
+    """Arm poses around home, far from singularities, both arms."""
+    rng = np.random.default_rng(seed)
+    return [home(setup) + rng.uniform(-0.4, 0.4, (2, 6)) for _ in range(count)]
+
+
+def tcp_jacobians(setup: Setup, q: np.ndarray) -> np.ndarray:
+    chain = DHChain(setup.robot)
+    return np.stack([chain.tcp_jacobian(arm)[1] for arm in q])
+
+
+def test_m_follows_the_tcp_force_in_newtons_whatever_the_pose(setup: Setup) -> None:
+    """12 N on the tool gives M = (12 − 5)/(20 − 5) in every pose, read off the F/T sensor or
+    estimated from the joint torques it causes; the torque form's M moves with the pose (for
+    48 N, where its ramp is on)."""
+    force = np.array([[0.0, 0.0, 12.0], [7.2, -9.6, 0.0]])  # both 12 N
+    torque_m = []
+    for q in poses(setup, 6, seed=11):
+        tau = -np.einsum("aij,ai->aj", tcp_jacobians(setup, q), force)  # τ = −Jᵀ·F
+        for params, ft in ((BUDGET, force), (ESTIMATED, None)):
+            out = make(setup, params).step(q, q, tau, DT, ft)
+            np.testing.assert_allclose(out.m, [7.0 / 15.0] * 2, atol=2e-3)
+            np.testing.assert_allclose(out.force_n, [12.0, 12.0], rtol=3e-3)
+        # 48 N through the torque form: its M depends on the pose
+        torque_m.append(make(setup, PRESETS["sparkd-torque"]).step(q, q, 4 * tau, DT).m)
+    assert np.ptp(np.array(torque_m), axis=0).min() > 0.05
+
+
+def test_the_estimate_inverts_the_jacobian_transpose(setup: Setup) -> None:
+    rng = np.random.default_rng(4)
+    for q in poses(setup, 5, seed=12):
+        force = rng.uniform(-40, 40, (2, 3))
+        jac = tcp_jacobians(setup, q)
+        tau = -np.einsum("aij,ai->aj", jac, force)
+        # the damping λ biases it by well under 1 %
+        np.testing.assert_allclose(estimate_tcp_force(jac, tau), force, rtol=0.01, atol=0.05)
+
+
+def test_the_arm_yields_along_the_force_and_follows_without_one(setup: Setup) -> None:
+    controller = make(setup, BUDGET.model_copy(update={"torque_lowpass_s": 0.0}))
+    for q in poses(setup, 5, seed=13):
+        force = np.array([[0.0, 0.0, 18.0], [10.0, 10.0, -5.0]])
+        out = controller.step(q, q, np.zeros((2, 6)), DT, force)
+        tcp_speed = np.einsum("aij,aj->ai", tcp_jacobians(setup, q), out.qd)
+        cosine = (tcp_speed * force).sum(axis=1) / (
+            np.linalg.norm(tcp_speed, axis=1) * np.linalg.norm(force, axis=1)
+        )
+        assert (cosine > 0.99).all()  # the TCP moves along the force it feels
+        under = controller.step(q + 0.1, q, np.zeros((2, 6)), DT, np.full((2, 3), 0.5))
+        np.testing.assert_array_equal(under.m, [0.0, 0.0])  # under 5 N: the pure follower
+        np.testing.assert_allclose(under.qd, 2 * BUDGET.s_1_s * 0.1, rtol=1e-12)
+
+
+def test_near_the_table_the_tcp_approaches_it_slowly_and_moves_freely_otherwise(
+    setup: Setup,
+) -> None:
+    q = home(setup)
+    chain = DHChain(setup.robot)
+    down = np.stack([chain.tcp_jacobian(arm)[1] for arm in q])[:, 2]  # ∂z/∂θ per arm
+    leader = q - 0.3 * down / np.linalg.norm(down, axis=1, keepdims=True)  # far below
+    tcp_z = [chain.tcp_position(arm)[2] for arm in q]
+    near = make(setup, BUDGET, floor=[tcp_z[0] - 0.02, tcp_z[1] - 0.5])  # arm 0 2 cm over it
+    out = near.step(leader, q, np.zeros((2, 6)), DT, np.zeros((2, 3)))
+    vz = (down * out.qd).sum(axis=1)
+    assert vz[0] == pytest.approx(-BUDGET.approach_speed_m_s, rel=1e-9)  # capped
+    assert vz[1] < -5 * BUDGET.approach_speed_m_s  # 50 cm over the table: not capped
+    sideways = out.qd[0] - (vz[0] / (down[0] @ down[0])) * down[0]
+    free = make(setup, BUDGET, floor=[-1.0, -1.0]).step(leader, q, np.zeros((2, 6)), DT,
+                                                        np.zeros((2, 3))).qd[0]  # fmt: skip
+    np.testing.assert_allclose(  # only the vertical part was changed
+        sideways, free - ((down[0] @ free) / (down[0] @ down[0])) * down[0], atol=1e-9
+    )
+
+
+def test_near_the_table_the_tcp_moves_no_faster_than_the_zone_speed(setup: Setup) -> None:
+    q = home(setup)
+    chain = DHChain(setup.robot)
+    tcp_z = [chain.tcp_position(arm)[2] for arm in q]
+    near = make(setup, BUDGET, floor=[tcp_z[0] - 0.02, tcp_z[1] - 0.5])  # arm 0 2 cm over it
+    out = near.step(q + 0.3, q, np.zeros((2, 6)), DT, np.zeros((2, 3)))  # a leader far away
+    speeds = np.linalg.norm(np.einsum("aij,aj->ai", tcp_jacobians(setup, q), out.qd), axis=1)
+    assert speeds[0] == pytest.approx(BUDGET.zone_speed_m_s, rel=1e-9)
+    assert speeds[1] > 5 * BUDGET.zone_speed_m_s
+
+
+def test_the_budget_needs_the_ft_force_or_reads_the_torques(setup: Setup) -> None:
+    q = home(setup)
+    with pytest.raises(ValueError, match=r"F/T force must be \(2, 3\)"):
+        make(setup, BUDGET).step(q, q, np.zeros((2, 6)), DT)
+    assert not BUDGET.needs_joint_torque and ESTIMATED.needs_joint_torque
+    assert PRESETS["paper"].needs_joint_torque
+    nan = np.array([[0.0, 0.0, np.nan], [0.0, 0.0, 3.0]])
+    out = make(setup, BUDGET).step(q + 0.1, q, np.zeros((2, 6)), DT, nan)
+    assert np.isnan(out.qd[0]).all() and np.isfinite(out.qd[1]).all()
 
 
 # --- torch kinematics -------------------------------------------------------------------------
@@ -333,7 +439,9 @@ def test_torch_fk_matches_dh_chain(setup: Setup, q: np.ndarray) -> None:
 def only(term: str) -> ForceParams:
     weights = {"floor": "floor_weight", "clearance": "clearance_weight"}
     keep = weights.get(term, "joint_limit_weight")
-    return PRESETS["sparkd"].model_copy(update={k: v for k, v in NO_EXTRAS.items() if k != keep})
+    return PRESETS["sparkd-torque"].model_copy(
+        update={k: v for k, v in NO_EXTRAS.items() if k != keep}
+    )
 
 
 def crowded(setup: Setup, **options: bool) -> tuple[ForceController, np.ndarray]:
@@ -344,7 +452,7 @@ def crowded(setup: Setup, **options: bool) -> tuple[ForceController, np.ndarray]
     tcp_z = DHChain(setup.robot).tcp_position(q[0])[2]
     yaw = setup.scene.arms[0].base_yaw_rad
     bases = [((-0.05, 0.0, 0.75), yaw), ((0.05, 0.0, 0.75), yaw)]
-    return make(setup, PRESETS["sparkd"], bases=bases, floor=[tcp_z, tcp_z], **options), q
+    return make(setup, PRESETS["sparkd-torque"], bases=bases, floor=[tcp_z, tcp_z], **options), q
 
 
 @pytest.fixture(scope="module")
@@ -411,7 +519,7 @@ def test_every_term_is_active_when_crowded(setup: Setup) -> None:
 
 def test_extra_terms_are_zero_far_from_their_limits(setup: Setup) -> None:
     q = home(setup)  # TCPs 34 cm over the table, 80 cm apart, joints far from ±2π
-    out = make(setup, PRESETS["sparkd"]).step(q, q, np.zeros((2, 6)), DT)
+    out = make(setup, PRESETS["sparkd-torque"]).step(q, q, np.zeros((2, 6)), DT)
     assert out.terms["floor"] == out.terms["clearance"] == out.terms["joint_limits"] == 0.0
     np.testing.assert_array_equal(out.qd, np.zeros((2, 6)))
 
@@ -454,7 +562,7 @@ def test_clearance_term_pushes_the_arms_apart(setup: Setup) -> None:
 
 
 def test_clearance_needs_two_arms(setup: Setup) -> None:
-    controller = make(setup, PRESETS["sparkd"], bases=[((0.0, 0.0, 0.75), 0.0)], floor=[0.0])
+    controller = make(setup, PRESETS["sparkd-torque"], bases=[((0.0, 0.0, 0.75), 0.0)], floor=[0.0])
     assert "clearance" not in {name for t in controller.terms for name in t.names}
     out = controller.step(home(setup)[:1], home(setup)[:1], np.zeros((1, 6)), DT)
     assert out.qd.shape == (1, 6) and out.terms["clearance"] == 0.0
@@ -477,7 +585,7 @@ def test_joint_limit_term_pushes_back_toward_the_middle(setup: Setup) -> None:
 
 
 def test_torque_lowpass_and_reset(setup: Setup) -> None:
-    controller = make(setup, PRESETS["sparkd"])  # 10 ms time constant
+    controller = make(setup, PRESETS["sparkd-torque"])  # 10 ms time constant
     q = home(setup)
     first, second = np.full((2, 6), 2.0), np.full((2, 6), 50.0)
     assert controller.step(q, q, first, DT).tau_peak.tolist() == [2.0, 2.0]
@@ -489,7 +597,7 @@ def test_torque_lowpass_and_reset(setup: Setup) -> None:
 
 
 def test_non_finite_torque_stops_that_arm_and_holds_its_filter(setup: Setup) -> None:
-    controller = make(setup, PRESETS["sparkd"])
+    controller = make(setup, PRESETS["sparkd-torque"])
     q = home(setup)
     controller.step(q + 0.1, q, np.full((2, 6), 4.0), DT)
     tau = np.full((2, 6), 4.0)
@@ -507,13 +615,15 @@ def test_wrong_shapes_are_refused(setup: Setup) -> None:
 
 
 def test_presets_are_the_tables_of_the_toml_in_its_order() -> None:
-    assert PRESET_NAMES == ("paper", "spark-repo", "spark-site", "sparkd")
+    assert PRESET_NAMES == ("paper", "spark-repo", "spark-site", "sparkd-torque", "sparkd")
     assert tuple(PRESETS) == PRESET_NAMES
     assert all(isinstance(p, ForceParams) for p in PRESETS.values())
 
 
 def test_an_unknown_preset_is_refused_with_the_allowed_names() -> None:
-    with pytest.raises(ValidationError, match="paper, spark-repo, spark-site, sparkd"):
+    with pytest.raises(
+        ValidationError, match="paper, spark-repo, spark-site, sparkd-torque, sparkd"
+    ):
         ForceConfig(preset="sparky")
     assert ForceConfig().preset == "sparkd"
 

@@ -5,9 +5,11 @@ from __future__ import annotations
 import asyncio
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
+from controllers.force.contact_force import estimate_tcp_force
 from controllers.kinematics import DHChain
 from drivers.base import SafetyMode
 from drivers.scripted_leader import (
@@ -17,13 +19,15 @@ from drivers.scripted_leader import (
     push_script,
     straight_path,
 )
+from sim.scene_spec import ProtectiveStopLimits
 from sim.world import World
-from sparkd.bench.estops import Trial, markdown, plot, run_trial, summarise
+from sparkd.bench.estops import Trial, markdown, plot, run_trial, start_pose, summarise
 from sparkd.control.force_follower import ForceFollower
 from sparkd.control.report import report
 from sparkd.setup.config import ForceConfig, Setup
 from sparkd.timing.clock import SimClock
 from sparkd.wiring.robot import build_sim
+from tests.support.motion import UP, tcp_speed
 
 
 def with_force(setup: Setup, preset: str | None) -> Setup:
@@ -31,29 +35,41 @@ def with_force(setup: Setup, preset: str | None) -> Setup:
     return setup.model_copy(update={"force": force})
 
 
-PUSHES = {"mirror": 1, "force sparkd": 0}
-"""The followers pushed 3 cm below the table at 150 N, and the protective stops each takes."""
+PUSHES = {("mirror", 150.0): 1, ("force sparkd", 150.0): 0, ("mirror", 25.0): 1,
+          ("force sparkd", 25.0): 0}  # fmt: skip
+"""(follower, stop limit [N]) pushed 3 cm below the table, and the protective stops each
+takes."""
 
 
 @pytest.fixture(scope="module")
-def pushes(setup: Setup) -> dict[str, Trial]:
-    """One real trial of each follower in `PUSHES`, shared by the tests that judge them."""
+def pushes(setup: Setup) -> dict[tuple[str, float], Trial]:
+    """One real trial of each case in `PUSHES`, shared by the tests that judge them."""
     return {
-        f: asyncio.run(run_trial(setup, f, 150.0, depth_m=0.03, speed_m_s=0.1, seed=0))
-        for f in PUSHES
+        (f, limit): asyncio.run(run_trial(setup, f, limit, depth_m=0.03, speed_m_s=0.1, seed=0))
+        for f, limit in PUSHES
     }
 
 
-@pytest.mark.parametrize("follower", list(PUSHES))
+@pytest.mark.parametrize("case", list(PUSHES))
 def test_pushing_3cm_below_the_table_stops_the_mirror_but_not_the_force_controller(
-    pushes: dict[str, Trial], follower: str
+    pushes: dict[tuple[str, float], Trial], case: tuple[str, float]
 ) -> None:
-    t = pushes[follower]
-    assert t.estops == PUSHES[follower]
+    t, limit = pushes[case], case[1]
+    assert t.estops == PUSHES[case]
     if t.estops == 0:
-        assert t.peak_force_n < 150.0 and t.contact_s > 0.5  # it did touch, and stayed
+        assert t.contact_s > 0.5  # it did touch, and stayed
     else:
-        assert t.peak_force_n > 150.0
+        assert t.peak_force_n > limit
+
+
+def test_at_25n_the_newton_budget_settles_the_push_under_its_ceiling(
+    pushes: dict[tuple[str, float], Trial], setup: Setup
+) -> None:
+    """The seed's setting: a 25 N stop limit. The sparkd preset holds the 3 cm push at a
+    contact force between its 5 N start and its 20 N ceiling, without a stop."""
+    t = pushes[("force sparkd", 25.0)]
+    params = with_force(setup, "sparkd").force.params()
+    assert t.estops == 0 and params.force_min_n < t.settled_force_n < params.force_max_n
 
 
 @pytest.mark.slow
@@ -64,7 +80,7 @@ async def test_in_contact_the_force_controller_only_moves_to_relieve_the_torque(
     further into the table once in contact, and the torque stops growing. (It may slide along
     the table: the follow term is joint-space, the table a Cartesian plane; sliding does work
     against friction but does not press harder.)"""
-    s = with_force(setup, "sparkd")
+    s = with_force(setup, "sparkd-torque")
     left_mount = s.scene.arms[0]
     chain = DHChain(s.robot)
     start = np.array(left_mount.start_q_rad)
@@ -157,17 +173,70 @@ async def test_a_handover_approach_ends_without_contact_with_the_clearance_term(
 
 
 def test_the_estops_table_and_plot_show_the_trials_that_ran(
-    pushes: dict[str, Trial], tmp_path
+    pushes: dict[tuple[str, float], Trial], tmp_path
 ) -> None:
     rows = summarise(list(pushes.values()))
-    assert [(r["follower"], r["trials_with_estop"]) for r in rows] == list(PUSHES.items())
+    assert [((r["follower"], r["stop_limit_n"]), r["trials_with_estop"]) for r in rows] == list(
+        PUSHES.items()
+    )
     for row, trial in zip(rows, pushes.values(), strict=True):
         assert row["peak_force_n_max"] == trial.peak_force_n
         assert row["contact_s_median"] == trial.contact_s
-    table = markdown(rows)
-    mirror = round(pushes["mirror"].peak_force_n)
-    assert table.count("\n") == len(rows) + 2
-    assert f"| 150 N | mirror | 3 cm | 0.1 m/s | 1/1 | {mirror} / {mirror} N |" in table
-    assert "| 150 N | force sparkd | 3 cm | 0.1 m/s | 0/1 |" in table
+        assert row["settled_force_n_median"] == trial.settled_force_n
+    table = markdown(rows, {"mirror": 0.02, "force sparkd": 0.021})
+    mirror = round(pushes[("mirror", 150.0)].peak_force_n)
+    assert table.count("\n") == len(rows) + 2 + 5  # and the tracking table
+    assert f"| press | 150 N | mirror | 3 cm | 0.1 m/s | 1/1 | {mirror} / {mirror} N |" in table
+    assert "| press | 25 N | force sparkd | 3 cm | 0.1 m/s | 0/1 |" in table
+    assert "| force sparkd | 0.0210 rad | 1.05× |" in table
     plot(rows, tmp_path / "estops.png")
     assert (tmp_path / "estops.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def true_contact_force(world: World, arm: str) -> np.ndarray:
+    """The force the world's contacts put on `arm`'s bodies, summed, in world axes [N]."""
+    m, d = world.model, world.data
+    total = np.zeros(3)
+    wrench = np.zeros(6)
+    for k, c in enumerate(d.contact[: d.ncon]):
+        owners = [m.body(m.geom_bodyid[g]).name.split("/")[0] for g in (c.geom1, c.geom2)]
+        if owners.count(arm) != 1:
+            continue
+        mujoco.mj_contactForce(m, d, k, wrench)
+        on_geom2 = np.reshape(c.frame, (3, 3)).T @ wrench[:3]  # the normal points 1 → 2
+        total += on_geom2 if owners[1] == arm else -on_geom2
+    return total
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_estimated_tcp_force_matches_mujoco_s_contact_force(setup: Setup, seed: int) -> None:
+    """Pressed onto the table from three start poses, the force estimated from the residual
+    joint torques (F = −(J·Jᵀ + λ²)⁻¹·J·τ) and the F/T sensor's are within 10 % of what the
+    contacts put on the arm, pressing on at 5 mm/s (quasi-static)."""
+    limits = ProtectiveStopLimits(tool_force_n=1000.0)
+    start = start_pose(setup, np.random.default_rng(seed))
+    mounts = [setup.scene.arms[0].model_copy(update={"start_q_rad": start.tolist()})]
+    scene = setup.scene.model_copy(update={"arms": mounts, "protective_stop": limits})
+    world = World(setup.robot, scene)
+    arm, chain = world.arms["left"], DHChain(setup.robot)
+    yaw = scene.arms[0].base_yaw_rad
+    to_base = np.array([[math.cos(yaw), math.sin(yaw), 0], [-math.sin(yaw), math.cos(yaw), 0],
+                        [0, 0, 1]])  # fmt: skip
+    while np.linalg.norm(true_contact_force(world, "left")) < 30.0:  # press, then hold
+        arm.speed_j(tcp_speed(chain, arm.state().q, -0.05 * UP), 4.0)
+        world.step()
+        assert world.time_s < 5.0, "the gripper never pressed on the table"
+    checked = 0
+    for k in range(round(0.7 / world.timestep_s)):  # pressing on at a crawl, quasi-static
+        arm.speed_j(tcp_speed(chain, arm.state().q, -0.005 * UP), 4.0)
+        world.step()
+        if k < round(0.2 / world.timestep_s):
+            continue  # slowing from the approach
+        state = arm.state()
+        true = to_base @ true_contact_force(world, "left")
+        _, jac = chain.tcp_jacobian(state.q)
+        estimate = estimate_tcp_force(jac[None], state.joint_torque[None])[0]
+        for measured in (estimate, state.wrench[:3]):
+            assert np.linalg.norm(measured - true) <= 0.1 * np.linalg.norm(true)
+        checked += np.linalg.norm(true) > 5.0
+    assert checked == round(0.5 / world.timestep_s)  # pressed the whole time

@@ -38,18 +38,20 @@ def rotation_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
 
 def press_until_stopped(
     world: World, arm_name: str, chain: DHChain, extra_qd: np.ndarray | None = None
-) -> tuple[ArmState, ArmState]:
+) -> tuple[ArmState, ArmState, list[float]]:
     """Drive the TCP down at 0.1 m/s (plus `extra_qd` [rad/s]) until the arm stops; the last
-    NORMAL state and the first stopped one."""
+    NORMAL state, the first stopped one, and the TCP force's norm after every step [N]."""
     arm = world.arms[arm_name]
     extra = np.zeros(6) if extra_qd is None else extra_qd
     last_normal = arm.state()
+    forces: list[float] = []
     max_s = 5.0
     for _ in range(round(max_s / world.timestep_s)):
         arm.speed_j(tcp_speed(chain, arm.state().q, -0.1 * UP) + extra, 4.0)
         world.step()
+        forces.append(float(np.linalg.norm(arm.state().wrench[:3])))
         if arm.state().safety_mode != SafetyMode.NORMAL:
-            return last_normal, arm.state()
+            return last_normal, arm.state(), forces
         last_normal = arm.state()
     pytest.fail(f"no protective stop within {max_s} s; last wrench {last_normal.wrench}")
 
@@ -217,7 +219,7 @@ async def test_pressing_on_the_table_trips_a_protective_stop(world: World, setup
     chain = DHChain(setup.robot)
     arm = world.arms["left"]
     limit_n = setup.scene.protective_stop.tool_force_n
-    before, stopped = press_until_stopped(world, "left", chain)
+    before, stopped, forces = press_until_stopped(world, "left", chain)
 
     # Pressing down: the table pushes up on the tool, and the residual torque points into the
     # table (moving along −τ raises the TCP).
@@ -225,7 +227,12 @@ async def test_pressing_on_the_table_trips_a_protective_stop(world: World, setup
     assert before.wrench[2] > 3 * np.linalg.norm(before.wrench[:2])
     _, jac = chain.tcp_jacobian(before.q)
     assert -before.joint_torque @ jac[2] > 0
-    assert np.linalg.norm(before.wrench[:3]) <= limit_n < np.linalg.norm(stopped.wrench[:3])
+    # The check reads the force averaged over its window: the step that tripped brought the
+    # window's mean over the limit, the step before left it under, though single steps
+    # were over it before then.
+    window = round(setup.scene.protective_stop.force_window_s / world.timestep_s)
+    assert np.mean(forces[-window - 1 : -1]) <= limit_n < np.mean(forces[-window:])
+    assert max(forces[:-1]) > limit_n
     assert stopped.safety_mode == SafetyMode.PROTECTIVE_STOP
     assert not stopped.program_running
     assert arm.protective_stops == 1
@@ -279,7 +286,7 @@ def test_only_contacts_count_as_residual_torque(world: World, setup: Setup) -> N
     start = world.arms["left"].state().q[5]
     world.model.jnt_range[wrist_3] = (start - 1.0, start + 0.01)
     push = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.5])
-    before, _ = press_until_stopped(world, "left", DHChain(setup.robot), extra_qd=push)
+    before, _, _ = press_until_stopped(world, "left", DHChain(setup.robot), extra_qd=push)
     assert before.q[5] >= start + 0.01  # at the limit while pressing
     assert before.wrench[2] > 50.0
     assert abs(before.joint_torque[5]) < 2.0  # the servo pushes the limit with ~15 N·m
@@ -289,7 +296,7 @@ def test_only_contacts_count_as_residual_torque(world: World, setup: Setup) -> N
 def test_the_joint_torque_limit_trips_a_protective_stop(setup: Setup) -> None:
     limits = ProtectiveStopLimits(tool_force_n=1000.0, joint_torque_nm=[30.0] * 6)
     world = World(setup.robot, setup.scene.model_copy(update={"protective_stop": limits}))
-    before, stopped = press_until_stopped(world, "right", DHChain(setup.robot))
+    before, stopped, _ = press_until_stopped(world, "right", DHChain(setup.robot))
     assert np.max(np.abs(before.joint_torque)) <= 30.0 < np.max(np.abs(stopped.joint_torque))
     assert np.linalg.norm(stopped.wrench[:3]) < 1000.0
     assert world.arms["right"].protective_stops == 1

@@ -17,8 +17,9 @@ import pytest
 from controllers.guard import ArmMode
 from drivers.robotiq import RobotiqGripper, RobotiqParams
 from sim.fault_port import ask
+from sparkd.bench.ur import counted
 from sparkd.control.signals import recover_on_signal
-from sparkd.setup.config import Setup
+from sparkd.setup.config import Setup, with_follower
 from sparkd.timing.clock import RealClock
 from sparkd.wiring.robot import build_ur, open_ur_arms
 from tests.support.leaders import FootLeader
@@ -80,6 +81,27 @@ async def at_rest(host: str) -> bool:
 
 async def at_speed(host: str) -> bool:
     return await max_speed(host) > 0.05
+
+
+@pytest.mark.slow
+async def test_the_workers_read_joint_torques_only_for_a_follower_that_reads_them(
+    setup: Setup,
+) -> None:
+    """The mirror and the force controller on the wrist F/T sensor leave every controller
+    cycle to speedJ; on residual joint torques, getJointTorques takes every other one."""
+    hosts = ("127.0.0.135", "127.0.0.136")
+    setup = setup.model_copy(update={"ur": link_params(*hosts)})
+    with ur_controllers(*hosts):
+        for follower, torques in [
+            ("mirror", False), ("force:sparkd", False), ("force:sparkd-torque", True)
+        ]:  # fmt: skip
+            arms = await open_ur_arms(with_follower(setup, follower))
+            try:
+                _, counts = await counted(dict(zip(arms, hosts, strict=True)), asyncio.sleep(0.5))
+            finally:
+                await asyncio.gather(*(a.close() for a in arms.values()))
+            for c in counts.values():
+                assert c.speedj > 0 and (c.torques > 0) is torques, (follower, c)
 
 
 async def test_the_gripper_closes_and_opens_through_the_emulated_urcap() -> None:

@@ -14,8 +14,9 @@ import pytest
 from controllers.kinematics import DHChain
 from drivers.ur.arm import UrArm
 from drivers.ur.shm import Phase
+from sim.control_script import JOINT_TORQUES
 from sim.fault_port import ask
-from sparkd.bench.ur import command_delays, stream_unique
+from sparkd.bench.ur import command_delays, counted, stream_unique
 from sparkd.setup.config import Setup
 from sparkd.timing.clock import RealClock
 from sparkd.timing.loop import Loop
@@ -28,11 +29,15 @@ pytestmark = [pytest.mark.realtime, pytest.mark.ur]
 
 
 @contextlib.asynccontextmanager
-async def linked(left: str, right: str, torque_sign: int = 1, **timing: float):
+async def linked(
+    left: str, right: str, torque_sign: int = 1, joint_torques: bool = True, **timing: float
+):
     """Both arms' link workers against controllers on `left` and `right`, streaming."""
     link = link_params(left, right, torque_sign, **timing)
     with ur_controllers(left, right):
-        arms = {name: UrArm(name, p, link) for name, p in link.arms.items()}
+        arms = {
+            name: UrArm(name, p, link, joint_torques=joint_torques) for name, p in link.arms.items()
+        }
         for arm in arms.values():
             arm.start()
         try:
@@ -42,9 +47,13 @@ async def linked(left: str, right: str, torque_sign: int = 1, **timing: float):
             await asyncio.gather(*(a.close() for a in arms.values()))
 
 
-async def test_both_arms_stream_at_500_hz_and_no_cycle_ever_sees_two_commands() -> None:
+@pytest.mark.parametrize("joint_torques", [True, False])
+async def test_both_arms_stream_at_500_hz_and_no_cycle_ever_sees_two_commands(
+    joint_torques: bool,
+) -> None:
+    """speedJ in every controller cycle, or in every other one with getJointTorques in turn."""
     hosts = ("127.0.0.111", "127.0.0.112")
-    async with linked(*hosts) as arms:
+    async with linked(*hosts, joint_torques=joint_torques) as arms:
         ticks = 0
 
         def tick(now: float) -> None:
@@ -56,27 +65,34 @@ async def test_both_arms_stream_at_500_hz_and_no_cycle_ever_sees_two_commands() 
                 if ticks % 1000 == 0:
                     arm.zero_ft()  # handshaken commands mixed into the speedJ stream
 
-        loop = Loop("daemon", 0.002, tick, RealClock())
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(loop.run(), 10.0)
+        async def daemon() -> None:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(Loop("daemon", 0.002, tick, RealClock()).run(), 10.0)
+
+        _, counts = await counted(dict(zip(arms, hosts, strict=True)), daemon())
         stats = [await ask(h, "stats") for h in hosts]
         reports = [a.report() for a in arms.values()]
-    for s, r in zip(stats, reports, strict=True):
+    for s, c, r in zip(stats, counts.values(), reports, strict=True):
         assert r is not None and r.phase == Phase.RUNNING
         # The worker never sent two commands within half a controller cycle (by its own
         # clock), so a cycle that saw two is the emulator's, late: at most one in 5000.
         assert r.close_sends == 0
         assert s["doubled"] <= 1, s["doubled_examples"]
-        speedj, torques, zero_ft = (s["commands"].get(k, 0) for k in ("9", "38", "8"))
-        # 10 s of 500 Hz cycles; speedJ and getJointTorques alternate, a few cycles were
-        # left out because their package came late.
-        assert speedj + torques + zero_ft > 0.8 * 5000, s["commands"]
-        assert abs(speedj - torques) < 0.05 * speedj
-        assert zero_ft == ticks // 1000
-        assert speedj > 0.3 * ticks  # commanded 500 Hz, applied (speedJ) at about 250 Hz
+        assert c.zero_ft == ticks // 1000
+        if joint_torques:
+            # About 5000 cycles in 10 s; speedJ and getJointTorques alternate, a few cycles
+            # were left out because their package came late.
+            assert c.speedj + c.torques + c.zero_ft > 0.8 * c.cycles, c
+            assert abs(c.speedj - c.torques) < 0.05 * c.speedj, c
+        else:
+            assert s["commands"].get(str(JOINT_TORQUES), 0) == 0  # never, not even at start
+            # speedJ in every cycle the stream ran, a cycle that saw two counted once, but
+            # the few with a late package and those that zeroed the F/T sensor.
+            assert c.speedj - c.doubled >= 0.99 * c.cycles, c
         # Phase-locked to the emulator's cycles, so its jitter shows in the worker's period.
         assert 1700 < r.period_p50_us < 2300 and r.period_p99_us < 5000
-        print(f"{s['host']}: {ticks} commanded, {speedj} speedJ applied, {torques} torque reads, "
+        print(f"{s['host']}: {ticks} commanded, {c.cycles} cycles took {c.speedj} speedJ, "
+              f"{c.torques} torque reads, {r.late_cycles} late; "
               f"period p50 {r.period_p50_us:.0f} p99 {r.period_p99_us:.0f} µs")  # fmt: skip
 
 

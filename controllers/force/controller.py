@@ -18,7 +18,8 @@ import torch
 
 from controllers.force.autograd import AUTOGRAD_ENGINE, vjp
 from controllers.force.closed_form import deadband, ramp, torque_scale
-from controllers.force.kinematics import DTYPE, TorchChain, base_transform
+from controllers.force.contact_force import estimate_tcp_force, force_ramp, yield_step
+from controllers.force.kinematics import DTYPE, TCP, TorchChain, base_transform
 from controllers.force.params import ForceParams
 from controllers.force.terms import (
     AnalyticTerm,
@@ -47,7 +48,11 @@ class ForceOutput:
     m: np.ndarray
     """Blend ratio M per arm, 0 (follow) … m_ceiling (torque). Shape (n,)."""
     tau_peak: np.ndarray
-    """max_j |τ_f| per arm, the low-passed torque M is computed from [N·m]. Shape (n,)."""
+    """max_j |τ_f| per arm, the low-passed torque M is computed from (with the newton
+    budget: max_j |τ| as sampled) [N·m]. Shape (n,)."""
+    force_n: np.ndarray
+    """‖F_f‖ per arm, the low-passed TCP force M is computed from in the newton budget (0
+    otherwise) [N]. Shape (n,)."""
     terms: dict[str, float]
     """Each term's weighted loss, summed over the arms (`TERM_NAMES`)."""
 
@@ -106,64 +111,116 @@ class ForceController:
         self._targets_np = self._joint.targets.numpy()
         self._weights_np = [t.weights.numpy() for t in self.terms]
         self._a_signed = params.a_rad_per_nm * params.torque_sign
-        self._tau_f = np.zeros(self._shape)
+        self._newtons = params.contact == "tcp_force"
+        self._table_z = np.asarray(floor_z_m, dtype=np.float64)
+        """The table top in each arm's base frame [m]."""
+        self._signal_f = np.zeros((n, 3) if self._newtons else self._shape)
+        """The low-passed contact signal: the residual torques (n, 6) [N·m], or the TCP force
+        (n, 3) [N] in the newton budget."""
+
         self._primed = np.zeros(n, dtype=bool)
         """Per arm: the low-pass holds a sample (else the next one is taken as it is)."""
         self._all_primed = False
 
     def reset(self) -> None:
-        """Clear the torque low-pass: the next sample is taken as it is."""
-        self._tau_f[:] = 0.0
+        """Clear the low-pass: the next sample is taken as it is."""
+        self._signal_f[:] = 0.0
         self._primed[:] = False
         self._all_primed = False
 
-    def _filter(self, tau: np.ndarray, dt_s: float) -> np.ndarray | None:
-        """Low-pass `tau` into `_tau_f`; returns the arms whose sample was not finite (their
-        filter holds), or None when all were."""
+    def _filter(self, signal: np.ndarray, dt_s: float) -> np.ndarray | None:
+        """Low-pass `signal` into `_signal_f`; returns the arms whose sample was not finite
+        (their filter holds), or None when all were."""
         lag = self.params.torque_lowpass_s
         dt_s = max(dt_s, 0.0)
         blend = 1.0 if lag == 0.0 else dt_s / (dt_s + lag)
-        if self._all_primed and math.isfinite(tau.sum()):
+        filtered = self._signal_f
+        if self._all_primed and math.isfinite(signal.sum()):
             if lag == 0.0:
-                self._tau_f[...] = tau
+                filtered[...] = signal
             else:
-                self._tau_f += blend * (tau - self._tau_f)
+                filtered += blend * (signal - filtered)
             return None
-        ok = np.isfinite(tau).all(axis=1)
+        ok = np.isfinite(signal).all(axis=1)
         rate = (np.where(self._primed, blend, 1.0) * ok)[:, None]
-        self._tau_f += rate * (np.where(ok[:, None], tau, 0.0) - self._tau_f)
+        filtered += rate * (np.where(ok[:, None], signal, 0.0) - filtered)
         self._primed |= ok
         self._all_primed = bool(self._primed.all())
         return None if ok.all() else ~ok
 
+    def _torque_target(
+        self, q: np.ndarray, tau: np.ndarray, dt_s: float, hat: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The published form: M from max|τ_f| (per-joint normalised or not), θ̂ = θ − a·τ_eff
+        written into `hat`; M, max|τ_f| and the arms whose τ was not finite."""
+        p = self.params
+        bad = self._filter(tau, dt_s)
+        tau_f = self._signal_f
+        magnitude = np.abs(tau_f)
+        tau_peak = magnitude.max(axis=1)
+        m = ramp(p, (magnitude * self._scale).max(axis=1) if p.per_joint_normalised else tau_peak)
+        # θ̂ = θ − a·deadband(sign·τ) = θ − (a·sign)·deadband(τ): the deadband is odd
+        width = p.torque_deadband_nm
+        np.multiply(deadband(tau_f, width) if width > 0.0 else tau_f, self._a_signed, out=hat)
+        np.subtract(q, hat, out=hat)
+        return m, tau_peak, bad
+
+    def _force_target(
+        self, q: np.ndarray, jac: np.ndarray, tau: np.ndarray, force: np.ndarray | None,
+        dt_s: float, hat: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:  # fmt: skip
+        """The newton budget: M from ‖F_f‖, θ̂ = θ + J⁺·c·F_eff written into `hat`; M, ‖F_f‖
+        and the arms whose force was not finite. F is the F/T sensor's, or estimated from τ."""
+        p = self.params
+        if p.force_source == "joint_torque":
+            force = estimate_tcp_force(jac, tau * p.torque_sign)
+        elif force is None or force.shape != (self.n, 3):
+            shape = None if force is None else force.shape
+            raise ValueError(f"force controller: the F/T force must be ({self.n}, 3), got {shape}")
+        bad = self._filter(force, dt_s)
+        force_f = self._signal_f
+        force_n = np.sqrt(np.square(force_f).sum(axis=1))
+        np.add(q, yield_step(p, jac, force_f), out=hat)
+        return force_ramp(p, force_n), force_n, bad
+
     def step(
-        self, q_leader: np.ndarray, q: np.ndarray, tau: np.ndarray, dt_s: float
+        self,
+        q_leader: np.ndarray,
+        q: np.ndarray,
+        tau: np.ndarray,
+        dt_s: float,
+        force: np.ndarray | None = None,
+        qd_leader: np.ndarray | None = None,
     ) -> ForceOutput:
         """Speed requests for arms at `q` following `q_leader` [rad] under residual torque `tau`
-        [N·m], `dt_s` after the previous tick [s]. Arrays (n, 6)."""
+        [N·m] and, for the newton budget from the F/T sensor, the external TCP force `force`
+        in base axes [N], shape (n, 3); `dt_s` after the previous tick [s]; `qd_leader`: the
+        leaders' velocity for the feed-forward [rad/s] (None: none). Arrays (n, 6)."""
         if q_leader.shape != self._shape or q.shape != self._shape or tau.shape != self._shape:
             raise ValueError(
                 f"force controller: expected arrays of shape {self._shape}, got "
                 f"{q_leader.shape}, {q.shape}, {tau.shape}"
             )
         p = self.params
-        bad = self._filter(tau, dt_s)
-        tau_f = self._tau_f
-        magnitude = np.abs(tau_f)
-        tau_peak = magnitude.max(axis=1)
-        m = ramp(p, (magnitude * self._scale).max(axis=1) if p.per_joint_normalised else tau_peak)
         self._theta_np[...] = q
-        # θ̂ = θ − a·deadband(sign·τ) = θ − (a·sign)·deadband(τ): the deadband is odd
+        x = self._inputs
+        x.clear()
         hat, spark = self._targets_np
-        width = p.torque_deadband_nm
-        np.multiply(deadband(tau_f, width) if width > 0.0 else tau_f, self._a_signed, out=hat)
-        np.subtract(q, hat, out=hat)
+        tcp = jac = None
+        if self._newtons or p.approach_zone_m > 0.0:
+            points, jacobians = x.base_kinematics()
+            tcp, jac = points[:, TCP], jacobians[:, TCP]
+        if self._newtons:
+            assert jac is not None
+            m, force_n, bad = self._force_target(q, jac, tau, force, dt_s, hat)
+            tau_peak = np.abs(tau).max(axis=1)
+        else:
+            m, tau_peak, bad = self._torque_target(q, tau, dt_s, hat)
+            force_n = np.zeros(self.n)
         np.add(q, wrap_angle(q_leader - q), out=spark)
         joint_weights = self._weights_np[0]
         joint_weights[0] = m[:, None]
         np.subtract(1.0, joint_weights[0], out=joint_weights[1])
-        x = self._inputs
-        x.clear()
         active = [k for k, term in enumerate(self.terms) if term.active(x)]
         closed = {} if self._graph_always else self._closed
         grad = np.zeros(self._shape)
@@ -179,6 +236,10 @@ class ForceController:
             grad += vjp(built, self._theta, weights, self._engine).numpy()
             losses.update(zip(graphed, (loss.numpy(force=True) for loss in built), strict=True))
         qd = grad * -p.s_1_s
+        if qd_leader is not None and p.leader_feedforward > 0.0:
+            qd += (p.leader_feedforward * (1.0 - m))[:, None] * qd_leader
+        if tcp is not None and jac is not None and p.approach_zone_m > 0.0:
+            self._cap_approach(qd, tcp, jac)
         if bad is not None:
             qd[bad] = np.nan
         terms = dict.fromkeys(TERM_NAMES, 0.0)
@@ -186,7 +247,22 @@ class ForceController:
             names = self.terms[k].names
             weighted = (loss * self._weights_np[k]).reshape(len(names), -1)
             terms.update(zip(names, weighted.sum(axis=1).tolist(), strict=True))
-        return ForceOutput(qd=qd, m=m, tau_peak=tau_peak, terms=terms)
+        return ForceOutput(qd=qd, m=m, tau_peak=tau_peak, force_n=force_n, terms=terms)
+
+    def _cap_approach(self, qd: np.ndarray, tcp: np.ndarray, jac: np.ndarray) -> None:
+        """In place: an arm whose TCP is within the approach zone over the table and heads
+        for it faster than the approach speed loses the excess vertical speed, by the least
+        joint change (along ∂z/∂θ), its other motion kept; then, moving faster than the zone
+        speed, it is slowed to it as a whole. `tcp` (n, 3), `jac` (n, 3, 6)."""
+        p = self.params
+        for k in np.flatnonzero(tcp[:, 2] - self._table_z < p.approach_zone_m):
+            row = jac[k, 2]
+            excess = -p.approach_speed_m_s - float(row @ qd[k])
+            if excess > 0.0 and float(row @ row) > 1e-9:  # (no vertical reach: nothing to cap)
+                qd[k] += row * (excess / float(row @ row))
+            speed = float(np.linalg.norm(jac[k] @ qd[k]))
+            if speed > p.zone_speed_m_s:
+                qd[k] *= p.zone_speed_m_s / speed
 
     def _graph(self, active: list[int]) -> tuple[torch.Tensor, ...]:
         """The losses of the `active` terms, built with gradients on."""

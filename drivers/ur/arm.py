@@ -35,12 +35,21 @@ class ArmLost(Exception):
 
 
 class UrArm:
-    """One UR5e arm through its link worker; `start()` runs the supervisor."""
+    """One UR5e arm through its link worker; `start()` runs the supervisor.
 
-    def __init__(self, name: str, params: UrArmParams, link: UrLinkParams) -> None:
+    `joint_torques`: whether the worker reads the residual joint torques, which takes every
+    other controller cycle from speedJ (250 Hz instead of 500 Hz); without them the state's
+    `joint_torque` is zeros. It defaults to True so that a caller that does not say gets
+    correct torques at the slower rate rather than zeros a torque-reading follower would take
+    for no contact; `open_ur_arms` turns it off for a follower that does not read them."""
+
+    def __init__(
+        self, name: str, params: UrArmParams, link: UrLinkParams, *, joint_torques: bool = True
+    ) -> None:
         self.name = name
         self.params = params
         self.link = link
+        self.joint_torques = joint_torques
         self.channel = Channel.create(name)
         self.restarts = 0
         """Workers started after the first."""
@@ -68,7 +77,9 @@ class UrArm:
 
     def state(self) -> ArmState:
         """The worker's newest report; it stops advancing while the link is down, and has
-        unknown angles while a worker starts."""
+        unknown angles while a worker starts. `joint_torque` is zeros unless the worker reads
+        joint torques (`joint_torques`), and then 4 ms old (getJointTorques answers a request
+        behind)."""
         r = self.report()
         if r is None or r.phase == Phase.STARTING:
             return self._nowhere
@@ -176,7 +187,7 @@ class UrArm:
         process = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "drivers.ur.worker", str(self.channel.path),
             self.params.model_dump_json(), self.link.model_dump_json(),
-            stderr=asyncio.subprocess.PIPE,
+            "1" if self.joint_torques else "0", stderr=asyncio.subprocess.PIPE,
         )  # fmt: skip
         self.worker_pid = process.pid
         self._last_line = "(the worker said nothing)"

@@ -66,6 +66,7 @@ class Report:
     tcp_pose: tuple[float, ...]
     tcp_force: tuple[float, ...]
     joint_torque: tuple[float, ...]
+    """The last getJointTorques answer [N·m]; zeros from a worker that reads no joint torques."""
     safety_mode: int
     safety_bits: int
     runtime_state: int

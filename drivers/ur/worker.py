@@ -114,12 +114,20 @@ def precheck(dashboard: dashboard_client.DashboardClient) -> int:
 
 
 class Worker:
-    """One arm's link; `run()` returns the exit code."""
+    """One arm's link; `run()` returns the exit code.
 
-    def __init__(self, channel: Channel, arm: UrArmParams, link: UrLinkParams) -> None:
+    With `joint_torques` the worker reads the residual joint torques (getJointTorques in every
+    other controller cycle, speedJ in the rest: 250 Hz); without, speedJ goes out in every
+    cycle (500 Hz) and the reported `joint_torque` stays zero. Only the force controller on
+    residual joint torques needs them (`ForceParams.needs_joint_torque`)."""
+
+    def __init__(
+        self, channel: Channel, arm: UrArmParams, link: UrLinkParams, joint_torques: bool
+    ) -> None:
         self.channel = channel
         self.arm = arm
         self.link = link
+        self.joint_torques = joint_torques
         self.host = str(arm.host)
         self.period_s = 1.0 / link.frequency_hz
         self.rc: rtde_control.RTDEControlInterface | None = None
@@ -292,13 +300,14 @@ class Worker:
     def _send(
         self, rc: rtde_control.RTDEControlInterface, command: Command | None, now: float
     ) -> None:
-        """This cycle's one command: a requested F/T zeroing, else speedJ and getJointTorques
-        in turn; speedJ carries the daemon's command, or zero once that has gone stale."""
+        """This cycle's one command: a requested F/T zeroing, else speedJ (in turn with
+        getJointTorques when the worker reads joint torques); speedJ carries the daemon's
+        command, or zero once that has gone stale."""
         self._cycle += 1
         if command is not None and command.zero_ft > self._zero_ft_done:
             rc.zeroFtSensor()
             self._zero_ft_done = command.zero_ft
-        elif self._cycle % 2:
+        elif self.joint_torques and self._cycle % 2:
             self._torque = tuple(t * self.arm.torque_sign for t in rc.getJointTorques())
         elif command is None or now - command.sent_at > self.link.command_timeout_s:
             if command is not None and command.seq != self._stale_seq:
@@ -408,12 +417,12 @@ class Worker:
 
 
 def main(argv: list[str]) -> int:
-    """`python -m drivers.ur.worker CHANNEL ARM_JSON LINK_JSON`."""
+    """`python -m drivers.ur.worker CHANNEL ARM_JSON LINK_JSON JOINT_TORQUES`, the last `1`
+    to read joint torques or `0` not to (`Worker`)."""
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s", stream=sys.stderr)
     channel = Channel.open(Path(argv[0]))
-    worker = Worker(
-        channel, UrArmParams.model_validate_json(argv[1]), UrLinkParams.model_validate_json(argv[2])
-    )
+    arm, link = UrArmParams.model_validate_json(argv[1]), UrLinkParams.model_validate_json(argv[2])
+    worker = Worker(channel, arm, link, joint_torques={"1": True, "0": False}[argv[3]])
 
     def stop(*_: object) -> None:
         worker.stopping = True

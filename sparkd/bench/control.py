@@ -1,4 +1,5 @@
-"""`sparkd bench`: the control loop on the real clock beside a plain asyncio.sleep loop, then the
+"""`sparkd bench`: the control loop on the real clock (the mirror follower, then the force
+controller's default preset) beside a plain asyncio.sleep loop, then the
 leader path, the force controller, the UR link, the remote link and the browser (the other
 `sparkd.bench` modules). Writes `bench/results.json`, keeping the entries already there; its
 format and what each figure means: docs/architecture.md, "The bench".
@@ -19,7 +20,8 @@ from sparkd.bench.force import bench_force
 from sparkd.bench.remote import bench_remote
 from sparkd.bench.serial import bench_serial
 from sparkd.bench.ur import bench_ur
-from sparkd.setup.config import load_setup
+from sparkd.control.daemon import Daemon
+from sparkd.setup.config import Setup, load_setup, with_follower
 from sparkd.timing.clock import RealClock
 from sparkd.timing.stats import Samples
 from sparkd.wiring.leaders import make_leaders
@@ -57,18 +59,29 @@ async def _sleep_loop(period_s: float, duration_s: float) -> Samples:
     return periods
 
 
-async def _measure(config: Path, duration_s: float) -> dict[str, dict[str, object]]:
-    setup = load_setup(config)
+async def _daemon_run(setup: Setup, duration_s: float) -> Daemon:
+    """The daemon on the simulated bench of `setup` on the real clock, led by the scripted
+    demo, after `duration_s`."""
     clock = RealClock()
     daemon = build_sim(setup, clock, make_leaders("scripted:demo", setup, clock)[0])
     await daemon.run(duration_s)
+    return daemon
+
+
+async def _measure(config: Path, duration_s: float) -> dict[str, dict[str, object]]:
+    setup = load_setup(config)
+    daemon = await _daemon_run(setup, duration_s)
     control = daemon.control_loop
     world = daemon.loops[0]
+    forced = (await _daemon_run(with_follower(setup, "force"), duration_s)).control_loop
     baseline = await _sleep_loop(control.period_s, min(duration_s, 3.0))
     return {
         "control.tick_period_us": _entry(control.period),
         "control.tick_work_us": _entry(control.work_time),
         "control.overruns": {"unit": "count", "value": control.overruns},
+        "control.tick_period_us.force": _entry(forced.period),
+        "control.tick_work_us.force": _entry(forced.work_time),
+        "control.overruns.force": {"unit": "count", "value": forced.overruns},
         "sim.step_us": _entry(world.work_time),
         "baseline.asyncio_sleep_period_us": _entry(baseline),
     }

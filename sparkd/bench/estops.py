@@ -1,6 +1,8 @@
 """`sparkd bench estops`: does the force controller prevent protective stops? Each follower
-pushes the gripper into the table at several depths and speeds, at UR's default 150 N stop
-limit and a stricter 25 N, on the simulated clock, deterministically (seeded). The method:
+pushes the gripper into the table at several depths and speeds, drags it along the table
+while pressed, and closes the two grippers on each other as for a handover, at UR's default
+150 N stop limit and a stricter 25 N; and follows the demo in free space, for the tracking
+error away from contact. All on the simulated clock, deterministically (seeded). The method:
 docs/architecture.md, "The e-stop bench".
 """
 
@@ -15,12 +17,24 @@ from pathlib import Path
 import numpy as np
 
 from controllers.kinematics import DHChain
-from drivers.scripted_leader import ScriptedLeader, push_script, straight_down_path
+from drivers.scripted_leader import (
+    ArmTrajectory,
+    ScriptedLeader,
+    keyframe_script,
+    straight_down_path,
+    straight_path,
+)
 from sparkd.setup.config import ForceConfig, Setup
 from sparkd.timing.clock import SimClock
+from sparkd.wiring.leaders import make_leaders
 from sparkd.wiring.robot import build_sim
 
-FOLLOWERS = {"mirror": None, "force paper": "paper", "force sparkd": "sparkd"}
+FOLLOWERS = {
+    "mirror": None,
+    "force paper": "paper",
+    "force sparkd-torque": "sparkd-torque",
+    "force sparkd": "sparkd",
+}
 """Follower label → force-controller preset (None: the mirror follower)."""
 DEPTHS_M = (0.01, 0.02, 0.04)
 SPEEDS_M_S = (0.1, 0.3)
@@ -31,6 +45,15 @@ CONTACT_N = 5.0
 """A TCP force above this counts as contact (well above the simulated sensor's noise)."""
 PUSH_AT_S = 1.0
 HOLD_S = 1.0
+SETTLED_S = 0.5
+"""The settled contact force is the median over the hold's last this many seconds."""
+SLIDE_M = (0.10, 0.0, 0.0)
+"""The sliding case drags the TCP this far along the table (base axes), pressed 1 cm in."""
+SLIDE_DEPTH_M = 0.01
+HANDOVER_SPEED_M_S = 0.1
+"""The handover case's approach: both TCPs in straight lines to points 2 cm apart at this."""
+FREE_SPACE_S = 8.0
+"""The free-space tracking run: the demo leaders for this long, no contact."""
 
 
 @dataclass(frozen=True)
@@ -43,6 +66,19 @@ class Trial:
     estops: int
     peak_force_n: float
     contact_s: float
+    settled_force_n: float
+    """Median TCP force over the last `SETTLED_S` of the run [N] (after a stop: the hold's)."""
+    case: str = "press"
+    """press (the grid), slide, or handover (both arms; forces the larger arm's)."""
+
+
+def _with(setup: Setup, follower: str, stop_limit_n: float) -> Setup:
+    """`setup` with `follower` and the given protective-stop force limit."""
+    pstop = setup.scene.protective_stop.model_copy(update={"tool_force_n": stop_limit_n})
+    preset = FOLLOWERS[follower]
+    force = ForceConfig(enabled=preset is not None, preset=preset or "sparkd")
+    scene = setup.scene.model_copy(update={"protective_stop": pstop})
+    return setup.model_copy(update={"scene": scene, "force": force})
 
 
 def _bench(setup: Setup, follower: str, stop_limit_n: float, start_q: np.ndarray) -> Setup:
@@ -50,11 +86,8 @@ def _bench(setup: Setup, follower: str, stop_limit_n: float, start_q: np.ndarray
     scene = setup.scene
     left = next(m for m in scene.arms if m.name == "left")
     mount = left.model_copy(update={"start_q_rad": start_q.tolist()})
-    pstop = scene.protective_stop.model_copy(update={"tool_force_n": stop_limit_n})
-    scene = scene.model_copy(update={"arms": [mount], "protective_stop": pstop})
-    preset = FOLLOWERS[follower]
-    force = ForceConfig(enabled=preset is not None, preset=preset or "sparkd")
-    return setup.model_copy(update={"scene": scene, "force": force})
+    one_arm = setup.model_copy(update={"scene": scene.model_copy(update={"arms": [mount]})})
+    return _with(one_arm, follower, stop_limit_n)
 
 
 def start_pose(setup: Setup, rng: np.random.Generator) -> np.ndarray:
@@ -69,68 +102,172 @@ def start_pose(setup: Setup, rng: np.random.Generator) -> np.ndarray:
     return q + rng.uniform(-0.05, 0.05, 6) * np.array([1, 0, 0, 0, 1, 1])
 
 
+def press_path(
+    chain: DHChain, start_q: np.ndarray, drop_m: float, speed_m_s: float, slide: bool
+) -> ArmTrajectory:
+    """The TCP lowered by `drop_m` at `speed_m_s` from `PUSH_AT_S`, then held `HOLD_S`; with
+    `slide`, dragged `SLIDE_M` at the same speed after half the hold, then held `HOLD_S`."""
+    down = straight_down_path(chain, start_q, drop_m, steps=50)
+    times = PUSH_AT_S + np.linspace(0.0, drop_m / speed_m_s, len(down))
+    path, t = list(down), list(times)
+    if slide:
+        along = straight_path(chain, down[-1], np.array(SLIDE_M), steps=50)[1:]
+        begin = times[-1] + HOLD_S / 2
+        t += list(begin + np.linspace(0.0, float(np.linalg.norm(SLIDE_M)) / speed_m_s,
+                                      len(along) + 1)[1:])  # fmt: skip
+        path += list(along)
+    return ArmTrajectory(t_s=t, q_rad=np.array(path).tolist(), pedal_s=[[0.5, math.inf]])
+
+
+class _Watch:
+    """Counts ticks in contact and keeps each tick's TCP force, over the arms watched."""
+
+    def __init__(self, arms: list) -> None:
+        self.arms = arms
+        self.forces: list[float] = []
+        self.contact_ticks = 0
+
+    def __call__(self, _: float) -> None:
+        force = max(float(np.linalg.norm(a.arm.state().wrench[:3])) for a in self.arms)
+        self.forces.append(force)
+        self.contact_ticks += force > CONTACT_N
+
+    def trial(self, follower: str, limit: float, depth: float, speed: float, seed: int,
+              case: str, period_s: float) -> Trial:  # fmt: skip
+        settled = self.forces[-round(SETTLED_S / period_s) :]
+        return Trial(
+            follower, limit, depth, speed, seed,
+            estops=sum(a.snapshot.protective_stops for a in self.arms),
+            peak_force_n=max(a.telemetry.peak_tcp_force_n for a in self.arms),
+            contact_s=self.contact_ticks * period_s,
+            settled_force_n=float(np.median(settled)), case=case,
+        )  # fmt: skip
+
+
+async def _run(
+    setup: Setup, leaders: dict[str, ScriptedLeader], clock: SimClock, until_s: float
+) -> tuple[_Watch, float]:
+    """The daemon on `setup` led by `leaders` until `until_s`, watched."""
+    daemon = build_sim(setup, clock, leaders)  # type: ignore[arg-type]
+    watch = _Watch(list(daemon.controls.values()))
+    period = daemon.control_loop.period_s
+    daemon.add_loop("watch", period, watch)
+    daemon.start()
+    await clock.run_until(until_s)
+    await daemon.shutdown()
+    return watch, period
+
+
 async def run_trial(
-    setup: Setup, follower: str, stop_limit_n: float, depth_m: float, speed_m_s: float, seed: int
-) -> Trial:
+    setup: Setup, follower: str, stop_limit_n: float, depth_m: float, speed_m_s: float,
+    seed: int, case: str = "press",
+) -> Trial:  # fmt: skip
+    """One press (or, with `case="slide"`, a press and a drag) of the left gripper."""
     start_q = start_pose(setup, np.random.default_rng(seed))
     bench = _bench(setup, follower, stop_limit_n, start_q)
     chain = DHChain(bench.robot)
     clock = SimClock()
-    script = push_script(chain, start_q, ABOVE_TABLE_M + depth_m, PUSH_AT_S, speed_m_s)
-    daemon = build_sim(bench, clock, {"left": ScriptedLeader(script, clock)})
-    left = daemon.controls["left"]
-    contact_ticks = 0
+    traj = press_path(chain, start_q, ABOVE_TABLE_M + depth_m, speed_m_s, case == "slide")
+    leaders = {"left": ScriptedLeader(keyframe_script(traj), clock)}
+    watch, period = await _run(bench, leaders, clock, traj.t_s[-1] + HOLD_S)
+    return watch.trial(follower, stop_limit_n, depth_m, speed_m_s, seed, case, period)
 
-    def watch(_: float) -> None:
-        nonlocal contact_ticks
-        f = left.arm.state().wrench[:3]
-        contact_ticks += float(np.sqrt(f @ f)) > CONTACT_N
 
-    period = daemon.control_loop.period_s
-    daemon.add_loop("watch", period, watch)
-    daemon.start()
-    await clock.run_until(PUSH_AT_S + (ABOVE_TABLE_M + depth_m) / speed_m_s + HOLD_S)
-    await daemon.shutdown()
-    return Trial(
-        follower, stop_limit_n, depth_m, speed_m_s, seed,
-        estops=left.snapshot.protective_stops,
-        peak_force_n=left.telemetry.peak_tcp_force_n,
-        contact_s=contact_ticks * period,
-    )  # fmt: skip
+def handover_script(setup: Setup, arm: str, meeting: np.ndarray, speed_m_s: float) -> ArmTrajectory:
+    """`arm`'s TCP driven in a straight line to `meeting` (world) at `speed_m_s`."""
+    mount = next(m for m in setup.scene.arms if m.name == arm)
+    chain = DHChain(setup.robot)
+    start = np.array(mount.start_q_rad)
+    c, s = math.cos(mount.base_yaw_rad), math.sin(mount.base_yaw_rad)
+    goal = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) @ (meeting - np.array(mount.base_pos_m))
+    delta = goal - chain.tcp_position(start)
+    path = straight_path(chain, start, delta, steps=40)
+    times = PUSH_AT_S + np.linspace(0.0, float(np.linalg.norm(delta)) / speed_m_s, len(path))
+    return ArmTrajectory(t_s=times.tolist(), q_rad=path.tolist(), pedal_s=[[0.5, math.inf]])
+
+
+async def run_handover(setup: Setup, follower: str, stop_limit_n: float, seed: int) -> Trial:
+    """Both grippers closing on each other between the arms, to points 2 cm apart (their
+    middle moved by up to 2 cm per seed), as for passing an object; then held."""
+    bench = _with(setup, follower, stop_limit_n)
+    middle = np.array([-0.10, 0.45, 1.0]) + np.random.default_rng(seed).uniform(-0.02, 0.02, 3)
+    half_gap = np.array([0.01, 0.0, 0.0])
+    meeting = {"left": middle - half_gap, "right": middle + half_gap}
+    paths = {m.name: handover_script(bench, m.name, meeting[m.name], HANDOVER_SPEED_M_S)
+             for m in bench.scene.arms}  # fmt: skip
+    clock = SimClock()
+    leaders = {name: ScriptedLeader(keyframe_script(p), clock) for name, p in paths.items()}
+    end = max(p.t_s[-1] for p in paths.values()) + HOLD_S
+    watch, period = await _run(bench, leaders, clock, end)
+    return watch.trial(follower, stop_limit_n, 0.0, HANDOVER_SPEED_M_S, seed, "handover",
+                       period)  # fmt: skip
+
+
+async def free_space_tracking(setup: Setup, follower: str) -> float:
+    """p99 of the tracking error [rad] over both arms following the demo leaders for
+    `FREE_SPACE_S`, away from any contact."""
+    bench = _with(setup, follower, setup.scene.protective_stop.tool_force_n)
+    clock = SimClock()
+    daemon = build_sim(bench, clock, make_leaders("scripted:demo", bench, clock)[0])
+    await daemon.run(FREE_SPACE_S)
+    return max(c.telemetry.tracking_error.summary()["p99"] for c in daemon.controls.values())
+
+
+CASES = ("press", "slide", "handover")
 
 
 def summarise(trials: list[Trial]) -> list[dict[str, object]]:
-    """One row per condition: stops over trials, median and max peak force, median contact."""
+    """One row per condition: stops over trials, median and max peak force, median settled
+    force and time in contact."""
     rows = []
-    keys = sorted({(t.stop_limit_n, t.follower, t.depth_m, t.speed_m_s) for t in trials},
-                  key=lambda k: (-k[0], list(FOLLOWERS).index(k[1]), k[2], k[3]))  # fmt: skip
-    for limit, follower, depth, speed in keys:
-        group = [t for t in trials if (t.stop_limit_n, t.follower, t.depth_m, t.speed_m_s)
-                 == (limit, follower, depth, speed)]  # fmt: skip
+
+    def condition(t: Trial) -> tuple[str, float, str, float, float]:
+        return t.case, t.stop_limit_n, t.follower, t.depth_m, t.speed_m_s
+
+    keys = sorted({condition(t) for t in trials},
+                  key=lambda k: (CASES.index(k[0]), -k[1], list(FOLLOWERS).index(k[2]), k[3],
+                                 k[4]))  # fmt: skip
+    for key in keys:
+        group = [t for t in trials if condition(t) == key]
+        case, limit, follower, depth, speed = key
         peaks = [t.peak_force_n for t in group]
         rows.append({
-            "stop_limit_n": limit, "follower": follower, "depth_cm": depth * 100,
+            "case": case, "stop_limit_n": limit, "follower": follower, "depth_cm": depth * 100,
             "speed_m_s": speed, "trials": len(group),
             "trials_with_estop": sum(t.estops > 0 for t in group),
             "peak_force_n_median": float(np.median(peaks)), "peak_force_n_max": max(peaks),
+            "settled_force_n_median": float(np.median([t.settled_force_n for t in group])),
             "contact_s_median": float(np.median([t.contact_s for t in group])),
         })  # fmt: skip
     return rows
 
 
-def markdown(rows: list[dict[str, object]]) -> str:
+def markdown(rows: list[dict[str, object]], tracking: dict[str, float] | None = None) -> str:
+    """The conditions' table, and with `tracking` (follower → free-space p99 [rad]) a
+    second table of the tracking error away from contact."""
     lines = [
-        "| stop limit | follower | depth | speed | trials with e-stop | peak force median / max "
-        "| contact (median) |",
-        "|---|---|---|---|---|---|---|",
+        "| case | stop limit | follower | depth | speed | trials with e-stop "
+        "| peak force median / max | settled force (median) | contact (median) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        depth = "—" if r["case"] == "handover" else f"{r['depth_cm']:.0f} cm"
         lines.append(
-            f"| {r['stop_limit_n']:.0f} N | {r['follower']} | {r['depth_cm']:.0f} cm | "
+            f"| {r['case']} | {r['stop_limit_n']:.0f} N | {r['follower']} | {depth} | "
             f"{r['speed_m_s']} m/s | {r['trials_with_estop']}/{r['trials']} | "
             f"{r['peak_force_n_median']:.0f} / {r['peak_force_n_max']:.0f} N | "
-            f"{r['contact_s_median']:.2f} s |"
+            f"{r['settled_force_n_median']:.1f} N | {r['contact_s_median']:.2f} s |"
         )
+    if tracking:
+        mirror = tracking.get("mirror")
+        lines += [
+            "",
+            "| follower | free-space tracking error p99 | vs the mirror |",
+            "|---|---|---|",
+        ]
+        for follower, p99 in tracking.items():
+            ratio = "—" if not mirror else f"{p99 / mirror:.2f}×"
+            lines.append(f"| {follower} | {p99:.4f} rad | {ratio} |")
     return "\n".join(lines) + "\n"
 
 
@@ -142,6 +279,7 @@ def plot(rows: list[dict[str, object]], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    rows = [r for r in rows if r["case"] == "press"]
     limits = sorted({float(r["stop_limit_n"]) for r in rows}, reverse=True)  # type: ignore[arg-type]
     fig, axes = plt.subplots(1, len(limits), figsize=(11, 4.2), sharey=True, squeeze=False)
     conditions = [(d, s) for d in DEPTHS_M for s in SPEEDS_M_S]
@@ -172,6 +310,7 @@ def plot(rows: list[dict[str, object]], path: Path) -> None:
 
 
 async def run_estops(setup: Setup, trials: int) -> list[Trial]:
+    """The press grid, then the slide and the handover, at each stop limit, `trials` each."""
     out = []
     for limit in STOP_LIMITS_N:
         for follower in FOLLOWERS:
@@ -179,17 +318,27 @@ async def run_estops(setup: Setup, trials: int) -> list[Trial]:
                 for speed in SPEEDS_M_S:
                     for seed in range(trials):
                         out.append(await run_trial(setup, follower, limit, depth, speed, seed))
+            for seed in range(trials):
+                out.append(await run_trial(setup, follower, limit, SLIDE_DEPTH_M,
+                                           SPEEDS_M_S[0], seed, case="slide"))  # fmt: skip
+                out.append(await run_handover(setup, follower, limit, seed))
     return out
+
+
+async def _everything(setup: Setup, trials: int) -> tuple[list[Trial], dict[str, float]]:
+    tracking = {f: await free_space_tracking(setup, f) for f in FOLLOWERS}
+    return await run_estops(setup, trials), tracking
 
 
 def bench_estops(setup: Setup, trials: int, out_dir: Path) -> str:
     """Run every condition, write estops.json, estops.md and estops.png into `out_dir`."""
-    results = asyncio.run(run_estops(setup, trials))
+    results, tracking = asyncio.run(_everything(setup, trials))
     rows = summarise(results)
     out_dir.mkdir(parents=True, exist_ok=True)
-    doc = {"trials": [asdict(t) for t in results], "summary": rows}
+    doc = {"trials": [asdict(t) for t in results], "summary": rows,
+           "free_space_tracking_p99_rad": tracking}  # fmt: skip
     (out_dir / "estops.json").write_text(json.dumps(doc, indent=1) + "\n")
-    table = markdown(rows)
+    table = markdown(rows, tracking)
     (out_dir / "estops.md").write_text(table)
     plot(rows, out_dir / "estops.png")
     return table

@@ -21,8 +21,8 @@ from sparkd.setup.config import DEFAULT_SETUP, Setup, load_setup
 from sparkd.timing.stats import Samples
 
 Entry = dict[str, object]
-Case = tuple[np.ndarray, np.ndarray, np.ndarray]
-"""Leader angles, arm angles, residual torques; each (2, 6)."""
+Case = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""Leader angles, arm angles, residual torques, each (2, 6); the F/T force, (2, 3)."""
 
 
 def _controller(setup: Setup, preset: str, **options: bool) -> ForceController:
@@ -73,6 +73,7 @@ def bench_force(
                 q0 + rng.uniform(-0.3, 0.3, q0.shape),
                 q0 + rng.uniform(-0.01, 0.01, q0.shape),
                 rng.uniform(-40.0, 40.0, q0.shape),
+                rng.uniform(-30.0, 30.0, (len(q0), 3)),
             )
             for _ in range(64)
         ]
@@ -86,7 +87,7 @@ def bench_force(
     dt = 1.0 / setup.control.rate_hz
 
     def step(c: ForceController) -> Callable[[Case], ForceOutput]:
-        return lambda case: c.step(case[0], case[1], case[2], dt)
+        return lambda case: c.step(case[0], case[1], case[2], dt, case[3])
 
     def baseline(case: Case) -> np.ndarray:
         return closed_form(paper.params, case[0], case[1], case[2], capacity)

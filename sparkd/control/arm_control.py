@@ -40,8 +40,10 @@ class Reading:
         """The follower's input of this arm."""
         s, state = self.sample, self.state
         if s is None:
-            return FollowInput(None, 0.0, self.age_s, state.q, state.joint_torque)
-        return FollowInput(s.q, s.device_time_s, self.age_s, state.q, state.joint_torque)
+            return FollowInput(None, 0.0, self.age_s, state.q, state.joint_torque, state.wrench)
+        return FollowInput(
+            s.q, s.device_time_s, self.age_s, state.q, state.joint_torque, state.wrench
+        )
 
 
 class ArmControl:

@@ -27,6 +27,9 @@ class FollowInput:
     """The arm's joint angles [rad]. Shape (6,)."""
     joint_torque: np.ndarray
     """The arm's residual joint torque [N·m] (the sign of docs/architecture.md). Shape (6,)."""
+    wrench: np.ndarray
+    """The external wrench on the tool at the TCP, in base axes [N, N·m] (the F/T sensor's).
+    Shape (6,)."""
 
 
 class Follower(Protocol):

@@ -1,11 +1,12 @@
 """The force controller as the daemon's follower: one optimisation over every arm, with M,
-max|τ| and each loss term recorded per tick for the run report."""
+max|τ|, the TCP force and each loss term recorded per tick for the run report."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from controllers.force.controller import ForceController, ForceOutput
+from controllers.mirror import Mirror, MirrorParams
 from sparkd.control.followers import FollowInput
 from sparkd.timing.stats import Samples
 
@@ -14,23 +15,35 @@ class ForceFollower:
     """The force controller over every arm at once.
 
     An arm without a leader sample is fed its own pose as the leader's, so the batch keeps its
-    shape and the clearance term still sees it; its request is dropped.
+    shape and the clearance term still sees it; its request is dropped. The leaders' velocity
+    for the controller's feed-forward is estimated as the mirror follower does (`mirror`'s
+    filter and hold), and only where the preset feeds any forward.
     """
 
-    def __init__(self, controller: ForceController, arms: list[str]) -> None:
+    def __init__(self, controller: ForceController, arms: list[str], mirror: MirrorParams) -> None:
         self.controller = controller
         self.arms = arms
+        self._velocity = (
+            {arm: Mirror(mirror) for arm in arms}
+            if controller.params.leader_feedforward > 0.0
+            else None
+        )
+        self._hold_s = mirror.feedforward_hold_s
         self.last: ForceOutput | None = None
         """The latest step's output: M, peak torque and each loss term."""
         self.m = {arm: Samples() for arm in arms}
         """Blend ratio M per tick, by arm."""
         self.tau_peak = {arm: Samples() for arm in arms}
         """max|τ| per tick, by arm [N·m]."""
+        self.force_n = {arm: Samples() for arm in arms}
+        """‖F_f‖ per tick, by arm, with the newton budget (0 otherwise) [N]."""
         self.terms: dict[str, Samples] = {}
         """Each loss term's value per tick (summed over the arms)."""
         self._q_leader = np.zeros((len(arms), 6))
         self._q = np.zeros((len(arms), 6))
         self._tau = np.zeros((len(arms), 6))
+        self._force = np.zeros((len(arms), 3))
+        self._qd_leader = np.zeros((len(arms), 6))
 
     def step(self, inputs: dict[str, FollowInput], dt_s: float) -> dict[str, np.ndarray]:
         for k, arm in enumerate(self.arms):
@@ -38,10 +51,17 @@ class ForceFollower:
             self._q[k] = i.q
             self._q_leader[k] = i.q if i.q_target is None else i.q_target
             self._tau[k] = i.joint_torque
-        self.last = out = self.controller.step(self._q_leader, self._q, self._tau, dt_s)
+            self._force[k] = i.wrench[:3]
+            if self._velocity is not None:
+                self._qd_leader[k] = self._leader_velocity(self._velocity[arm], i)
+        qd_leader = None if self._velocity is None else self._qd_leader
+        self.last = out = self.controller.step(
+            self._q_leader, self._q, self._tau, dt_s, self._force, qd_leader
+        )
         for k, arm in enumerate(self.arms):
             self.m[arm].record(float(out.m[k]))
             self.tau_peak[arm].record(float(out.tau_peak[k]))
+            self.force_n[arm].record(float(out.force_n[k]))
         for name, value in out.terms.items():
             self.terms.setdefault(name, Samples()).record(value)
         return {
@@ -50,16 +70,25 @@ class ForceFollower:
             if inputs[arm].q_target is not None
         }
 
+    def _leader_velocity(self, mirror: Mirror, i: FollowInput) -> np.ndarray | float:
+        """The leader's velocity estimate [rad/s]; 0 without a sample or past the hold (a
+        leader gone quiet must not drag the arm on at its last speed)."""
+        if i.q_target is None:
+            return 0.0
+        v = mirror.leader_velocity(i.q_target, i.leader_time_s)
+        return v if i.age_s <= self._hold_s else 0.0
+
     def blend_ratio(self, arm: str) -> float | None:
         return None if self.last is None else float(self.last.m[self.arms.index(arm)])
 
     def report(self) -> dict[str, object]:
-        """M and max|τ| per arm, and each loss term's peak."""
+        """M, max|τ| and the TCP force per arm, and each loss term's peak."""
         force = {
             "arms": {
                 arm: {
                     "m": {k: self.m[arm].summary()[k] for k in ("p50", "p99", "max")},
                     "tau_peak_nm_max": self.tau_peak[arm].summary()["max"],
+                    "force_n_max": self.force_n[arm].summary()["max"],
                 }
                 for arm in self.arms
             },

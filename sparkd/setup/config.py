@@ -77,7 +77,7 @@ class ForceConfig(BaseModel):
     """Follow through the force controller instead of the mirror follower."""
     preset: str = "sparkd"
     """The parameter set to start from, a name in `controllers.force.PRESET_NAMES`."""
-    overrides: dict[str, float | bool] = {}
+    overrides: dict[str, float | bool | str] = {}
     """Fields of `ForceParams` to change from the preset."""
 
     @field_validator("preset")
@@ -86,6 +86,20 @@ class ForceConfig(BaseModel):
         if name not in PRESET_NAMES:
             raise ValueError(f"must be one of the force presets {', '.join(PRESET_NAMES)}")
         return name
+
+    @model_validator(mode="after")
+    def _overrides_are_valid(self) -> ForceConfig:
+        """A bad override is refused when the setup loads (so `sparkd check` names it), not
+        when the follower is built."""
+        try:
+            self.params()
+        except ValidationError as e:
+            problems = "; ".join(
+                f"{'.'.join(map(str, err['loc'])) or 'the overrides'}: {err['msg']}"
+                for err in e.errors()
+            )
+            raise ValueError(f"overrides of preset {self.preset!r}: {problems}") from None
+        return self
 
     def params(self) -> ForceParams:
         """The preset with the overrides applied, validated."""

@@ -54,14 +54,20 @@ def build_sim(
 
 async def open_ur_arms(setup: Setup) -> dict[str, UrArm]:
     """Start a link worker for each arm of `setup`'s `[ur]` table and wait until all stream;
-    a ConfigError names an arm that is missing or does not come up."""
+    a ConfigError names an arm that is missing or does not come up. The workers read joint
+    torques only for a follower that needs them (the force controller on residual joint
+    torques): otherwise speedJ goes out in every controller cycle."""
     link = setup.ur
     if link is None:
         raise ConfigError("--backend ur needs a [ur] table with each arm's controller address")
     missing = [m.name for m in setup.scene.arms if m.name not in link.arms]
     if missing:
         raise ConfigError(f"[ur.arms] has no entry for: {', '.join(missing)}")
-    arms = {m.name: UrArm(m.name, link.arms[m.name], link) for m in setup.scene.arms}
+    torques = setup.force.enabled and setup.force.params().needs_joint_torque
+    arms = {
+        m.name: UrArm(m.name, link.arms[m.name], link, joint_torques=torques)
+        for m in setup.scene.arms
+    }
     for arm in arms.values():
         arm.start()
     try:
@@ -131,4 +137,4 @@ def make_follower(setup: Setup) -> Follower:
         bases=[(m.base_pos_m, m.base_yaw_rad) for m in setup.scene.arms],
         floor_z_m=[top - m.base_pos_m[2] for m in setup.scene.arms],
     )
-    return ForceFollower(controller, arms)
+    return ForceFollower(controller, arms, setup.mirror)

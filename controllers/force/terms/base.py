@@ -39,10 +39,11 @@ class TermInputs:
         self._walks: list[list[tuple[Rotation, Point]]] = []
         self._point_array: np.ndarray | None = None
         self._jacobians: np.ndarray | None = None
+        self._base: tuple[np.ndarray, np.ndarray] | None = None
 
     def clear(self) -> None:
         """Forget the last tick's points."""
-        self._points = self._world = self._point_array = self._jacobians = None
+        self._points = self._world = self._point_array = self._jacobians = self._base = None
 
     def points(self) -> torch.Tensor:
         """The `POINT_FRAMES` of every arm in the world [m], in the graph. Shape (n, 3, 3)."""
@@ -72,12 +73,13 @@ class TermInputs:
             self._point_array = np.array(self.world_points())
         return self._point_array
 
-    def jacobians(self) -> np.ndarray:
-        """∂p/∂θ of every arm's `POINT_FRAMES` origins in the world [m/rad], outside the graph.
-        Column j of a point p is z_j × (p − o_j), joint j + 1 turning about frame j's z axis
-        at its origin (zero for a point on that axis, so no joint past a point moves it);
-        then turned by the base's yaw. Shape (n, 3 points, 3 xyz, 6 joints)."""
-        if self._jacobians is None:
+    def base_kinematics(self) -> tuple[np.ndarray, np.ndarray]:
+        """The `POINT_FRAMES` origins [m], shape (n, 3 points, 3 xyz), and their Jacobians
+        ∂p/∂θ [m/rad], shape (n, 3 points, 3 xyz, 6 joints), in each arm's base frame,
+        outside the graph. Column j of a point p is z_j × (p − o_j), joint j + 1 turning about
+        frame j's z axis at its origin (zero for a point on that axis, so no joint past a
+        point moves it)."""
+        if self._base is None:
             self.world_points()
             axes = np.array([[(r[2], r[5], r[8]) for r, _ in walk[:6]] for walk in self._walks])
             origins = np.array([[o for _, o in walk[:6]] for walk in self._walks])
@@ -87,6 +89,14 @@ class TermInputs:
             jx = z[..., 1] * d[..., 2] - z[..., 2] * d[..., 1]
             jy = z[..., 2] * d[..., 0] - z[..., 0] * d[..., 2]
             jz = z[..., 0] * d[..., 1] - z[..., 1] * d[..., 0]
+            self._base = points, np.stack((jx, jy, jz), axis=2)
+        return self._base
+
+    def jacobians(self) -> np.ndarray:
+        """`base_kinematics`' Jacobians turned by each base's yaw into the world [m/rad].
+        Shape (n, 3 points, 3 xyz, 6 joints)."""
+        if self._jacobians is None:
+            jx, jy, jz = np.moveaxis(self.base_kinematics()[1], 2, 0)
             c, s = self._yaw[:, 0, None, None], self._yaw[:, 1, None, None]
             self._jacobians = np.stack((c * jx - s * jy, s * jx + c * jy, jz), axis=2)
         return self._jacobians
