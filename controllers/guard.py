@@ -140,8 +140,15 @@ class ArmGuard:
     """The guard of one arm. `step` is called once per control tick of `period_s`."""
 
     def __init__(
-        self, params: GuardParams, model: RobotModel, floor_z_m: float, period_s: float
+        self,
+        params: GuardParams,
+        model: RobotModel,
+        floor_z_m: float,
+        period_s: float,
+        chain: DHChain | None = None,
     ) -> None:
+        """`chain`: the kinematics to use, shared with the follower to walk each arm once a
+        tick (a new one when None)."""
         speed = np.array(params.speed_limit_rad_s)
         names = [j.name for j in model.joints]
         over = speed > model.column("speed_max_rad_s")
@@ -151,7 +158,7 @@ class ArmGuard:
         if not (math.isfinite(floor_z_m) and math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"guard floor {floor_z_m} m / period {period_s} s: not finite")
         self.params = params
-        self.chain = DHChain(model)
+        self.chain = DHChain(model) if chain is None else chain
         self.names = names
         self.floor_z_m = floor_z_m
         self.period_s = period_s

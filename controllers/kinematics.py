@@ -16,6 +16,8 @@ from controllers.robot_model import RobotModel
 Rotation = tuple[float, float, float, float, float, float, float, float, float]
 """A 3×3 rotation matrix, row by row."""
 Point = tuple[float, float, float]
+_WALKS_KEPT = 4
+"""Walks `DHChain` keeps: two arms' angles of this tick, and room to spare."""
 
 
 class DHChain:
@@ -30,9 +32,22 @@ class DHChain:
             (float(a), float(d), math.cos(al), math.sin(al))
             for a, d, al in zip(self.a, self.d, self.alpha, strict=True)
         ]
+        self._walked: dict[bytes, list[tuple[Rotation, Point]]] = {}
+        """The last few walks by their angles' bytes: in a control tick the force controller
+        and each arm's guard walk the same angles, through one shared chain."""
 
     def walk(self, q: np.ndarray) -> list[tuple[Rotation, Point]]:
-        """Rotation and origin of frames 0..6 and the TCP, in the base frame. Length 8."""
+        """Rotation and origin of frames 0..6 and the TCP, in the base frame. Length 8. The
+        list is shared with later calls at the same angles: read it, never change it."""
+        key = np.asarray(q, dtype=np.float64).tobytes()
+        frames = self._walked.get(key)
+        if frames is None:
+            if len(self._walked) >= _WALKS_KEPT:
+                self._walked.clear()
+            frames = self._walked[key] = self._walk(q)
+        return frames
+
+    def _walk(self, q: np.ndarray) -> list[tuple[Rotation, Point]]:
         r: Rotation = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         px = py = pz = 0.0
         out: list[tuple[Rotation, Point]] = [(r, (px, py, pz))]

@@ -91,3 +91,19 @@ def test_the_flange_at_known_poses_is_where_the_dh_table_puts_it(setup: Setup) -
     up = np.array([0.0, -math.pi / 2, 0.0, -math.pi / 2, 0.0, 0.0])
     upright = chain.frames(up)[6]
     assert np.allclose(upright[:3, 3], [0.0, -(d4 + d6), d1 - a2 - a3 + d5], atol=1e-9)
+
+
+def test_a_walk_kept_for_its_angles_is_never_served_for_others(setup: Setup) -> None:
+    """The chain keeps its last walks by the angles' bytes: the same angles give the same
+    frames, and angles changed in place (the same array) are walked afresh."""
+    shared, fresh = DHChain(setup.robot), DHChain(setup.robot)
+    rng = np.random.default_rng(9)
+    q = rng.uniform(-3, 3, 6)
+    first = shared.walk(q)
+    assert shared.walk(q.copy()) is first  # kept
+    for _ in range(20):
+        q[rng.integers(6)] += rng.uniform(-0.5, 0.5)  # in place
+        assert shared.walk(q) == fresh._walk(q)
+        other = rng.uniform(-3, 3, 6)
+        assert shared.walk(other) == fresh._walk(other)
+    assert len(shared._walked) <= 4

@@ -68,7 +68,8 @@ class ForceController:
     Every term here has its gradient in closed form too (`AnalyticTerm`), through the
     Jacobians of the watched points, and that is what runs; only a term without one is
     differentiated through a torch graph. `graph_always=True` builds the graph of every active
-    term instead, the reference that the tests hold the closed forms to.
+    term instead, the reference that the tests hold the closed forms to. `chain`: the
+    kinematics, shared with the guards so that each arm is walked once a tick.
     """
 
     def __init__(
@@ -79,6 +80,7 @@ class ForceController:
         floor_z_m: Sequence[float],
         direct_engine: bool = True,
         graph_always: bool = False,
+        chain: DHChain | None = None,
     ) -> None:
         n = len(bases)
         if n < 1 or len(floor_z_m) != n:
@@ -105,7 +107,8 @@ class ForceController:
         self._closed = {k: t for k, t in enumerate(terms) if isinstance(t, AnalyticTerm)}
         """The terms with a closed-form gradient, by index: they need no graph."""
         self._theta = torch.zeros(n, 6, dtype=DTYPE, requires_grad=True)
-        self._inputs = TermInputs(self._theta, TorchChain(model), DHChain(model), transforms)
+        dh = DHChain(model) if chain is None else chain
+        self._inputs = TermInputs(self._theta, TorchChain(model), dh, transforms)
         # numpy views of the graph's inputs: written in place each tick, no torch op needed
         self._theta_np = self._inputs.q
         self._targets_np = self._joint.targets.numpy()

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 from controllers.gripper_map import GripperMap
 from controllers.guard import ArmGuard
+from controllers.kinematics import DHChain
 from controllers.leader_check import LeaderRange
 from controllers.workcell import ArmMount
 from drivers.base import Arm, Glove, Gripper, LeaderArm
@@ -45,11 +46,15 @@ def build_sim(
     from sim.world import World  # MuJoCo: only where the arms are simulated
 
     world = World(setup.robot, setup.scene)
+    chain = DHChain(setup.robot)
     controls = {
-        m.name: _control(setup, m, leaders[m.name], world.arms[m.name], world.grippers[m.name])
+        m.name: _control(
+            setup, m, leaders[m.name], world.arms[m.name], world.grippers[m.name], chain
+        )
         for m in setup.scene.arms
     }
-    return Daemon(setup, clock, controls, make_follower(setup), world, gloves, services)
+    follower = make_follower(setup, chain)
+    return Daemon(setup, clock, controls, follower, world, gloves, services)
 
 
 async def open_ur_arms(setup: Setup) -> dict[str, UrArm]:
@@ -94,25 +99,28 @@ def build_ur(
         p = setup.ur.arms[name]
         host = str(p.gripper_host or p.host)
         grippers[name] = RobotiqGripper(RobotiqParams(host=host, port=p.gripper_port))
+    chain = DHChain(setup.robot)
     controls = {
-        m.name: _control(setup, m, leaders[m.name], arms[m.name], grippers[m.name])
+        m.name: _control(setup, m, leaders[m.name], arms[m.name], grippers[m.name], chain)
         for m in setup.scene.arms
     }
     jobs = [*services, *(g.run for g in grippers.values())]
     closers = [a.close for a in arms.values()]
-    return Daemon(setup, clock, controls, make_follower(setup), None, gloves, jobs, closers)
+    follower = make_follower(setup, chain)
+    return Daemon(setup, clock, controls, follower, None, gloves, jobs, closers)
 
 
 def _control(
-    setup: Setup, mount: ArmMount, leader: LeaderArm, arm: Arm, gripper: Gripper
+    setup: Setup, mount: ArmMount, leader: LeaderArm, arm: Arm, gripper: Gripper, chain: DHChain
 ) -> ArmControl:
-    """One arm's control path: its guard with the floor in its base frame, its telemetry."""
+    """One arm's control path: its guard with the floor in its base frame (walking `chain`,
+    which the follower shares), its telemetry."""
     period = 1.0 / setup.control.rate_hz
     floor = setup.scene.table.top_z_m - setup.guard.tcp_floor_below_table_m
     return ArmControl(
         name=mount.name,
         leader=leader,
-        guard=ArmGuard(setup.guard, setup.robot, floor - mount.base_pos_m[2], period),
+        guard=ArmGuard(setup.guard, setup.robot, floor - mount.base_pos_m[2], period, chain),
         arm=arm,
         gripper=gripper,
         gripper_map=GripperMap(setup.gripper),
@@ -121,8 +129,9 @@ def _control(
     )
 
 
-def make_follower(setup: Setup) -> Follower:
-    """The force controller when `[force] enabled`, else the mirror follower."""
+def make_follower(setup: Setup, chain: DHChain | None = None) -> Follower:
+    """The force controller when `[force] enabled`, else the mirror follower; `chain`: the
+    kinematics the guards walk, for the force controller to share."""
     arms = [m.name for m in setup.scene.arms]
     if not setup.force.enabled:
         return MirrorFollower(setup.mirror, arms)
@@ -136,5 +145,6 @@ def make_follower(setup: Setup) -> Follower:
         setup.robot,
         bases=[(m.base_pos_m, m.base_yaw_rad) for m in setup.scene.arms],
         floor_z_m=[top - m.base_pos_m[2] for m in setup.scene.arms],
+        chain=chain,
     )
     return ForceFollower(controller, arms, setup.mirror)
