@@ -262,8 +262,11 @@ async def test_a_poor_link_drives_the_arm_and_a_blackout_stops_it_until_the_peda
         late = remote.leaders.late
         relay.blackout(2.0)
         dark_at = time.perf_counter()
-        rest = await until(lambda: resting(daemon), 1.0, "the arm stopped")
-        assert guard.mode is ArmMode.STOPPED and "leader stale" in guard_reason(daemon)
+        # (The guard eases off a late leader while still engaged, so the arm may come to rest
+        # a few ticks before the stale timeout turns it to STOPPED.)
+        stopped = lambda: resting(daemon) and guard.mode is ArmMode.STOPPED  # noqa: E731
+        rest = await until(stopped, 1.0, "the arm stopped")
+        assert "leader stale" in guard_reason(daemon)
         # Stale 100 ms after the last sample (≤ 25 ms on its way), then a 10 rad/s² stop from
         # the demo's ≤ 1.1 rad/s.
         assert rest - dark_at < 0.35
