@@ -7,13 +7,13 @@ import contextlib
 
 from controllers.guard import ArmMode
 from drivers.base import LeaderArm, LeaderSample
-from sim.udp_relay import Direction, SignallingProxy, UdpRelay
+from sim.udp_relay import Direction
 from sparkd.remote.operator_bridge import LinkState, OperatorBridge
 from sparkd.setup.config import Setup
 from sparkd.wiring.leaders import make_leaders
 from tests.support.gloves import RecordingGlove
 from tests.support.recorder import Recorder
-from tests.support.remote import remote_daemon, token
+from tests.support.remote import relayed, remote_daemon, token
 from tests.support.ur import until
 
 
@@ -66,11 +66,10 @@ async def test_a_link_gone_silent_without_closing_is_redialled(setup: Setup) -> 
     """The network drops everything while both peers keep their connection open (no close, no
     ICE failure yet): the bridge hears nothing for its link timeout, hangs up and dials again,
     and gets through once the network carries datagrams again."""
-    async with remote_daemon(setup, "remote-fg") as (daemon, remote):
-        relay = UdpRelay()
-        await relay.start()
-        proxy = SignallingProxy(remote.signalling.url, relay)
-        await proxy.start()
+    async with (
+        remote_daemon(setup, "remote-fg") as (daemon, remote),
+        relayed(remote.signalling.url) as (relay, proxy),
+    ):
         leaders, _ = make_leaders("scripted:demo", setup, daemon.clock)
         gloves = {"left": RecordingGlove(), "right": RecordingGlove()}
         bridge = OperatorBridge(proxy.url, token(remote), leaders, gloves, daemon.clock,
@@ -94,8 +93,6 @@ async def test_a_link_gone_silent_without_closing_is_redialled(setup: Setup) -> 
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
-            await proxy.close()
-            relay.close()
 
 
 class FreezingLeader:

@@ -17,14 +17,14 @@ from controllers.guard import ArmMode
 from drivers.base import Arm, LeaderArm, LeaderSample
 from drivers.remote.leader import RemoteLeaders
 from drivers.wire.channel_messages import decode_leader
-from sim.udp_relay import Direction, Impairment, SignallingProxy, UdpRelay, through_relay
+from sim.udp_relay import Direction, Impairment, UdpRelay, through_relay
 from sparkd.control.daemon import Daemon
 from sparkd.remote.operator_bridge import LinkState, OperatorBridge
 from sparkd.remote.service import RemoteSide
 from sparkd.setup.config import Setup
 from sparkd.timing.clock import Clock, Timer
 from sparkd.wiring.leaders import make_leaders
-from tests.support.remote import AT_REST_RAD_S, guard_reason, remote_daemon, token
+from tests.support.remote import AT_REST_RAD_S, guard_reason, relayed, remote_daemon, token
 from tests.support.ur import until
 
 POOR = Impairment(delay_s=0.020, jitter_s=0.005, loss=0.02)
@@ -160,27 +160,22 @@ async def impaired_operator(
     """The demo leaders, feet on their pedals, behind a bridge that reaches the robot through
     a relay with `POOR`'s impairments. The bridge waits 3 s of silence before it reconnects, so
     it rides out a 2 s blackout on the same connection."""
-    relay = UdpRelay(impairment=POOR)
-    await relay.start()
-    proxy = SignallingProxy(remote.signalling.url, relay)
-    await proxy.start()
-    clock: Clock = daemon.clock
-    leader_time = LeaderTime(clock)
-    scripted, _ = make_leaders("scripted:demo", setup, leader_time)
-    feet = {name: FootPedal(arm, clock) for name, arm in scripted.items()}
-    leaders: dict[str, LeaderArm] = dict(feet)
-    applied = watch_applied(remote.leaders)
-    bridge = OperatorBridge(proxy.url, token(remote), leaders, {}, clock, link_timeout_s=3.0)
-    task = asyncio.create_task(bridge.run())
-    try:
-        await until(lambda: bridge.state is LinkState.UP, 10.0, "the link is up")
-        yield Operator(bridge, relay, feet, leader_time, daemon, remote, applied)
-    finally:
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
-        await proxy.close()
-        relay.close()
+    async with relayed(remote.signalling.url, POOR) as (relay, proxy):
+        clock: Clock = daemon.clock
+        leader_time = LeaderTime(clock)
+        scripted, _ = make_leaders("scripted:demo", setup, leader_time)
+        feet = {name: FootPedal(arm, clock) for name, arm in scripted.items()}
+        leaders: dict[str, LeaderArm] = dict(feet)
+        applied = watch_applied(remote.leaders)
+        bridge = OperatorBridge(proxy.url, token(remote), leaders, {}, clock, link_timeout_s=3.0)
+        task = asyncio.create_task(bridge.run())
+        try:
+            await until(lambda: bridge.state is LinkState.UP, 10.0, "the link is up")
+            yield Operator(bridge, relay, feet, leader_time, daemon, remote, applied)
+        finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
 
 
 def watch_applied(leaders: RemoteLeaders) -> list[float]:

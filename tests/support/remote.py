@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 
+from sim.udp_relay import Impairment, SignallingProxy, UdpRelay
 from sparkd.remote.peer_session import Role
 from sparkd.remote.service import RemoteSide
 from sparkd.setup.config import Setup
@@ -25,6 +26,22 @@ async def remote_daemon(setup: Setup, mode: str = "remote-basic", **settings: ob
     robot = simulated_robot(setup, Mode(mode), None, haptics_period_s=0.02, status_period_s=0.05)
     async with robot as (daemon, remote):
         yield daemon, remote
+
+
+@contextlib.asynccontextmanager
+async def relayed(robot_url: str, impairment: Impairment | None = None):
+    """A UDP relay with `impairment` (none by default) and a signalling proxy in front of the
+    robot at `robot_url` that routes every session through it; (relay, proxy), both closed
+    at the end."""
+    relay = UdpRelay(impairment=impairment)
+    await relay.start()
+    proxy = SignallingProxy(robot_url, relay)
+    await proxy.start()
+    try:
+        yield relay, proxy
+    finally:
+        await proxy.close()
+        relay.close()
 
 
 def token(remote: RemoteSide, role: Role = Role.OPERATOR) -> str:
