@@ -62,6 +62,13 @@ class Mirror:
     ) -> np.ndarray:
         """Joint speed command [rad/s] that brings `q` onto `q_leader`, whose sample was taken
         at device time `leader_time_s` and is `age_s` old [s]. Shapes (6,) → (6,)."""
+        v = self.fresh_velocity(q_leader, leader_time_s, age_s)
+        return self.params.kff * v + self.params.kp_1_s * wrap_angle(q_leader - q)
+
+    def fresh_velocity(
+        self, q_leader: np.ndarray, leader_time_s: float, age_s: float
+    ) -> np.ndarray:
+        """`leader_velocity`, or zero for a sample older than `feedforward_hold_s` (a leader
+        gone quiet must not drag the arm on at its last speed) [rad/s]."""
         v = self.leader_velocity(q_leader, leader_time_s)
-        kff = self.params.kff if age_s <= self.params.feedforward_hold_s else 0.0
-        return kff * v + self.params.kp_1_s * wrap_angle(q_leader - q)
+        return v if age_s <= self.params.feedforward_hold_s else np.zeros(6)

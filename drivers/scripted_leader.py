@@ -189,14 +189,19 @@ def straight_down_path(
     return straight_path(chain, start_q, np.array([0.0, 0.0, -drop_m]), steps)
 
 
+def push_path(
+    chain: DHChain, start_q: np.ndarray, drop_m: float, start_s: float, speed_m_s: float
+) -> ArmTrajectory:
+    """Hold at `start_q`, then from `start_s` lower the TCP by `drop_m` at `speed_m_s`, and
+    hold; the pedal down from 0.5 s. With the drop reaching below the table top this presses
+    the gripper into the table."""
+    path = straight_down_path(chain, start_q, drop_m, steps=50)
+    times = start_s + np.linspace(0.0, drop_m / speed_m_s, len(path))
+    return ArmTrajectory(t_s=times.tolist(), q_rad=path.tolist(), pedal_s=[[0.5, math.inf]])
+
+
 def push_script(
     chain: DHChain, start_q: np.ndarray, drop_m: float, start_s: float, speed_m_s: float
 ) -> LeaderScript:
-    """Hold at `start_q`, then from `start_s` lower the TCP by `drop_m` at `speed_m_s`, and hold.
-
-    With the drop reaching below the table top this presses the gripper into the table.
-    """
-    path = straight_down_path(chain, start_q, drop_m, steps=50)
-    times = start_s + np.linspace(0.0, drop_m / speed_m_s, len(path))
-    traj = ArmTrajectory(t_s=times.tolist(), q_rad=path.tolist(), pedal_s=[[0.5, math.inf]])
-    return keyframe_script(traj)
+    """`push_path` as a script."""
+    return keyframe_script(push_path(chain, start_q, drop_m, start_s, speed_m_s))

@@ -179,8 +179,7 @@ class MujocoArm:
             return
         self._safety = SafetyMode.NORMAL
         self._hold_q = None
-        self._force_window.clear()  # the safety system's check starts afresh
-        self._force_sum = 0.0
+        self._restart_force_check()
         self._speed = [0.0] * 6
         self._target = [0.0] * 6
         self._ramping = False
@@ -192,6 +191,7 @@ class MujocoArm:
     def reset(self, q: np.ndarray) -> None:
         """Put the arm at rest at `q` [rad] with no command. The caller runs mj_forward; the
         wrench and torques refresh with the next step."""
+        self._restart_force_check()
         self._q[:] = q
         self._qd[:] = 0.0
         self._ctrl[:] = 0.0
@@ -250,6 +250,11 @@ class MujocoArm:
             self._protective_stop()
 
     # -- internals ----------------------------------------------------------------------------
+
+    def _restart_force_check(self) -> None:
+        """The safety system's force check starts afresh: its window forgets the past."""
+        self._force_window.clear()
+        self._force_sum = 0.0
 
     def _protective_stop(self) -> None:
         self._safety = SafetyMode.PROTECTIVE_STOP

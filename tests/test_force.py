@@ -22,6 +22,7 @@ from controllers.force.closed_form import closed_form, deadband
 from controllers.force.contact_force import estimate_tcp_force
 from controllers.force.controller import TERM_NAMES, ForceController
 from controllers.force.kinematics import POINT_FRAMES, TorchChain, base_transform
+from controllers.force.terms import TermInputs
 from controllers.kinematics import DHChain
 from sparkd.setup.config import ForceConfig, Setup
 from tests.support.examples import examples
@@ -481,9 +482,11 @@ def test_the_closed_forms_equal_autograd_with_the_terms_on_and_off(lean_and_full
 
 @settings(max_examples=examples(100), deadline=None)
 @given(joints2)
-def test_the_points_jacobians_are_their_finite_differences(lean_and_full, q) -> None:
-    lean, _, _ = lean_and_full
-    x = lean._inputs
+def test_the_points_jacobians_are_their_finite_differences(setup: Setup, q) -> None:
+    bases, _ = scene(setup)
+    transforms = np.stack([base_transform(pos, yaw) for pos, yaw in bases])
+    theta = torch.zeros(2, 6, dtype=torch.float64)
+    x = TermInputs(theta, TorchChain(setup.robot), DHChain(setup.robot), transforms)
 
     def at(theta: np.ndarray) -> np.ndarray:
         x.q[...] = theta

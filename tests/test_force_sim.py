@@ -3,37 +3,39 @@
 from __future__ import annotations
 
 import asyncio
-import math
 
 import mujoco
 import numpy as np
 import pytest
 
 from controllers.force.contact_force import estimate_tcp_force
+from controllers.force.kinematics import base_transform
 from controllers.kinematics import DHChain
 from drivers.base import SafetyMode
 from drivers.scripted_leader import (
-    ArmTrajectory,
     ScriptedLeader,
     keyframe_script,
     push_script,
-    straight_path,
 )
 from sim.scene_spec import ProtectiveStopLimits
 from sim.world import World
-from sparkd.bench.estops import Trial, markdown, plot, run_trial, start_pose, summarise
+from sparkd.bench.estops import (
+    HANDOVER_MIDDLE,
+    HANDOVER_SPEED_M_S,
+    Trial,
+    handover_paths,
+    markdown,
+    plot,
+    run_trial,
+    start_pose,
+    summarise,
+)
 from sparkd.control.force_follower import ForceFollower
 from sparkd.control.report import report
-from sparkd.setup.config import ForceConfig, Setup
+from sparkd.setup.config import Setup, with_follower
 from sparkd.timing.clock import SimClock
 from sparkd.wiring.robot import build_sim
 from tests.support.motion import UP, tcp_speed
-
-
-def with_force(setup: Setup, preset: str | None) -> Setup:
-    force = ForceConfig(enabled=preset is not None, preset=preset or "sparkd")
-    return setup.model_copy(update={"force": force})
-
 
 PUSHES = {("mirror", 150.0): 1, ("force sparkd", 150.0): 0, ("mirror", 25.0): 1,
           ("force sparkd", 25.0): 0}  # fmt: skip
@@ -68,7 +70,7 @@ def test_at_25n_the_newton_budget_settles_the_push_under_its_ceiling(
     """The seed's setting: a 25 N stop limit. The sparkd preset holds the 3 cm push at a
     contact force between its 5 N start and its 20 N ceiling, without a stop."""
     t = pushes[("force sparkd", 25.0)]
-    params = with_force(setup, "sparkd").force.params()
+    params = with_follower(setup, "force:sparkd").force.params()
     assert t.estops == 0 and params.force_min_n < t.settled_force_n < params.force_max_n
 
 
@@ -80,7 +82,7 @@ async def test_in_contact_the_force_controller_only_moves_to_relieve_the_torque(
     further into the table once in contact, and the torque stops growing. (It may slide along
     the table: the follow term is joint-space, the table a Cartesian plane; sliding does work
     against friction but does not press harder.)"""
-    s = with_force(setup, "sparkd-torque")
+    s = with_follower(setup, "force:sparkd-torque")
     left_mount = s.scene.arms[0]
     chain = DHChain(s.robot)
     start = np.array(left_mount.start_q_rad)
@@ -134,36 +136,20 @@ def arm_contacts(world: World) -> int:
     return count
 
 
-def handover(setup: Setup, clock: SimClock) -> dict[str, ScriptedLeader]:
-    """Both TCPs driven to points 2 cm apart between the arms, as for passing an object."""
-    chain = DHChain(setup.robot)
-    meeting = {"left": np.array([-0.11, 0.45, 1.0]), "right": np.array([-0.09, 0.45, 1.0])}
-    leaders = {}
-    for m in setup.scene.arms:
-        start = np.array(m.start_q_rad)
-        yaw = m.base_yaw_rad
-        to_base = np.array([[math.cos(yaw), math.sin(yaw), 0], [-math.sin(yaw), math.cos(yaw), 0],
-                            [0, 0, 1]])  # fmt: skip
-        goal = to_base @ (meeting[m.name] - np.array(m.base_pos_m))
-        path = straight_path(chain, start, goal - chain.tcp_position(start), steps=40)
-        times = 1.0 + np.linspace(0.0, 3.0, len(path))
-        traj = ArmTrajectory(t_s=times.tolist(), q_rad=path.tolist(), pedal_s=[[0.5, math.inf]])
-        leaders[m.name] = ScriptedLeader(keyframe_script(traj), clock)
-    return leaders
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize(("preset", "collide"), [(None, True), ("sparkd", False)])
+@pytest.mark.parametrize(("follower", "collide"), [("mirror", True), ("force:sparkd", False)])
 async def test_a_handover_approach_ends_without_contact_with_the_clearance_term(
-    setup: Setup, preset: str | None, collide: bool
+    setup: Setup, follower: str, collide: bool
 ) -> None:
-    s = with_force(setup, preset)
+    s = with_follower(setup, follower)
     clock = SimClock()
-    daemon = build_sim(s, clock, handover(s, clock))
+    paths = handover_paths(s, HANDOVER_MIDDLE, HANDOVER_SPEED_M_S)
+    leaders = {name: ScriptedLeader(keyframe_script(p), clock) for name, p in paths.items()}
+    daemon = build_sim(s, clock, leaders)
     assert daemon.world is not None
     contacts = []
     daemon.add_loop("watch", 0.002, lambda _: contacts.append(arm_contacts(daemon.world)))
-    await daemon.run(6.0)
+    await daemon.run(max(p.t_s[-1] for p in paths.values()) + 1.0)
     assert (max(contacts) > 0) is collide
     if not collide:
         assert isinstance(daemon.follower, ForceFollower)
@@ -219,9 +205,7 @@ def test_the_estimated_tcp_force_matches_mujoco_s_contact_force(setup: Setup, se
     scene = setup.scene.model_copy(update={"arms": mounts, "protective_stop": limits})
     world = World(setup.robot, scene)
     arm, chain = world.arms["left"], DHChain(setup.robot)
-    yaw = scene.arms[0].base_yaw_rad
-    to_base = np.array([[math.cos(yaw), math.sin(yaw), 0], [-math.sin(yaw), math.cos(yaw), 0],
-                        [0, 0, 1]])  # fmt: skip
+    to_base = base_transform(scene.arms[0].base_pos_m, scene.arms[0].base_yaw_rad)[:3, :3].T
     while np.linalg.norm(true_contact_force(world, "left")) < 30.0:  # press, then hold
         arm.speed_j(tcp_speed(chain, arm.state().q, -0.05 * UP), 4.0)
         world.step()

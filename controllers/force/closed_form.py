@@ -26,11 +26,15 @@ def torque_scale(params: ForceParams, capacity_nm: np.ndarray) -> np.ndarray:
     return np.ones_like(capacity_nm)
 
 
+def blend_ramp(x: np.ndarray, low: float, high: float, ceiling: float) -> np.ndarray:
+    """M rising from 0 at `low` to 1 at `high`, clamped to [0, `ceiling`]. Shape kept."""
+    return np.minimum(np.maximum((x - low) * (1.0 / (high - low)), 0.0), ceiling)
+
+
 def ramp(params: ForceParams, peak_nm: np.ndarray) -> np.ndarray:
     """M from the peak (normalised) torque [N·m]: clamp((peak − τ_min)/(τ_max − τ_min), 0,
     m_ceiling). Shape kept."""
-    rise = (peak_nm - params.tau_min_nm) * (1.0 / (params.tau_max_nm - params.tau_min_nm))
-    return np.minimum(np.maximum(rise, 0.0), params.m_ceiling)
+    return blend_ramp(peak_nm, params.tau_min_nm, params.tau_max_nm, params.m_ceiling)
 
 
 def mode_ratio(params: ForceParams, tau: np.ndarray, scale: np.ndarray) -> np.ndarray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from controllers.force.closed_form import blend_ramp
 from controllers.force.params import ForceParams
 
 JACOBIAN_DAMPING_M = 0.02
@@ -35,14 +36,15 @@ def estimate_tcp_force(jac: np.ndarray, tau: np.ndarray) -> np.ndarray:
 
 def force_ramp(params: ForceParams, force_n: np.ndarray) -> np.ndarray:
     """M from the TCP force's norm [N]: clamp((‖F‖ − F_min)/(F_max − F_min), 0, m_ceiling)."""
-    rise = (force_n - params.force_min_n) * (1.0 / (params.force_max_n - params.force_min_n))
-    return np.minimum(np.maximum(rise, 0.0), params.m_ceiling)
+    return blend_ramp(force_n, params.force_min_n, params.force_max_n, params.m_ceiling)
 
 
-def yield_step(params: ForceParams, jac: np.ndarray, force: np.ndarray) -> np.ndarray:
+def yield_step(
+    params: ForceParams, jac: np.ndarray, force: np.ndarray, norm: np.ndarray
+) -> np.ndarray:
     """The joint step that moves the TCP c·F_eff along the force [rad]: J⁺·(c·F_eff), with
-    J⁺ = Jᵀ·(J·Jᵀ + λ²)⁻¹ and F_eff the force with its norm deadbanded. (n, 3) → (n, 6)."""
-    norm = np.sqrt(np.einsum("ai,ai->a", force, force))
+    J⁺ = Jᵀ·(J·Jᵀ + λ²)⁻¹ and F_eff the force with its norm `norm` deadbanded. (n, 3), (n,)
+    → (n, 6)."""
     kept = np.maximum(norm - params.force_deadband_n, 0.0)  # 0 wherever norm is
     scale = params.compliance_m_per_n * kept / np.maximum(norm, 1e-12)
     return np.einsum("aij,ai->aj", jac, _damped_solve(jac, scale[:, None] * force))

@@ -182,8 +182,8 @@ class ForceController:
             raise ValueError(f"force controller: the F/T force must be ({self.n}, 3), got {shape}")
         bad = self._filter(force, dt_s)
         force_f = self._signal_f
-        force_n = np.sqrt(np.square(force_f).sum(axis=1))
-        np.add(q, yield_step(p, jac, force_f), out=hat)
+        force_n = np.sqrt(np.einsum("ai,ai->a", force_f, force_f))
+        np.add(q, yield_step(p, jac, force_f, force_n), out=hat)
         return force_ramp(p, force_n), force_n, bad
 
     def step(
@@ -209,12 +209,8 @@ class ForceController:
         x = self._inputs
         x.clear()
         hat, spark = self._targets_np
-        tcp = jac = None
-        if self._newtons or p.approach_zone_m > 0.0:
-            points, jacobians = x.base_kinematics()
-            tcp, jac = points[:, TCP], jacobians[:, TCP]
-        if self._newtons:
-            assert jac is not None
+        if self._newtons:  # (the TCP's kinematics are walked once a tick, then kept in `x`)
+            jac = x.base_kinematics()[1][:, TCP]
             m, force_n, bad = self._force_target(q, jac, tau, force, dt_s, hat)
             tau_peak = np.abs(tau).max(axis=1)
         else:
@@ -241,8 +237,9 @@ class ForceController:
         qd = grad * -p.s_1_s
         if qd_leader is not None and p.leader_feedforward > 0.0:
             qd += (p.leader_feedforward * (1.0 - m))[:, None] * qd_leader
-        if tcp is not None and jac is not None and p.approach_zone_m > 0.0:
-            self._cap_approach(qd, tcp, jac)
+        if p.approach_zone_m > 0.0:
+            points, jacobians = x.base_kinematics()
+            self._cap_approach(qd, points[:, TCP], jacobians[:, TCP])
         if bad is not None:
             qd[bad] = np.nan
         terms = dict.fromkeys(TERM_NAMES, 0.0)

@@ -11,20 +11,23 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from controllers.force.kinematics import base_transform
 from controllers.kinematics import DHChain
 from drivers.scripted_leader import (
     ArmTrajectory,
     ScriptedLeader,
     keyframe_script,
+    push_path,
     straight_down_path,
     straight_path,
 )
-from sparkd.setup.config import ForceConfig, Setup
+from sparkd.setup.config import Setup, with_follower
 from sparkd.timing.clock import SimClock
 from sparkd.wiring.leaders import make_leaders
 from sparkd.wiring.robot import build_sim
@@ -73,12 +76,12 @@ class Trial:
 
 
 def _with(setup: Setup, follower: str, stop_limit_n: float) -> Setup:
-    """`setup` with `follower` and the given protective-stop force limit."""
+    """`setup` with `follower` (a `FOLLOWERS` label) and the given protective-stop limit."""
     pstop = setup.scene.protective_stop.model_copy(update={"tool_force_n": stop_limit_n})
-    preset = FOLLOWERS[follower]
-    force = ForceConfig(enabled=preset is not None, preset=preset or "sparkd")
     scene = setup.scene.model_copy(update={"protective_stop": pstop})
-    return setup.model_copy(update={"scene": scene, "force": force})
+    preset = FOLLOWERS[follower]
+    spec = "mirror" if preset is None else f"force:{preset}"
+    return with_follower(setup.model_copy(update={"scene": scene}), spec)
 
 
 def _bench(setup: Setup, follower: str, stop_limit_n: float, start_q: np.ndarray) -> Setup:
@@ -105,18 +108,18 @@ def start_pose(setup: Setup, rng: np.random.Generator) -> np.ndarray:
 def press_path(
     chain: DHChain, start_q: np.ndarray, drop_m: float, speed_m_s: float, slide: bool
 ) -> ArmTrajectory:
-    """The TCP lowered by `drop_m` at `speed_m_s` from `PUSH_AT_S`, then held `HOLD_S`; with
-    `slide`, dragged `SLIDE_M` at the same speed after half the hold, then held `HOLD_S`."""
-    down = straight_down_path(chain, start_q, drop_m, steps=50)
-    times = PUSH_AT_S + np.linspace(0.0, drop_m / speed_m_s, len(down))
-    path, t = list(down), list(times)
-    if slide:
-        along = straight_path(chain, down[-1], np.array(SLIDE_M), steps=50)[1:]
-        begin = times[-1] + HOLD_S / 2
-        t += list(begin + np.linspace(0.0, float(np.linalg.norm(SLIDE_M)) / speed_m_s,
-                                      len(along) + 1)[1:])  # fmt: skip
-        path += list(along)
-    return ArmTrajectory(t_s=t, q_rad=np.array(path).tolist(), pedal_s=[[0.5, math.inf]])
+    """The TCP lowered by `drop_m` at `speed_m_s` from `PUSH_AT_S`, then held `HOLD_S`
+    (`push_path`); with `slide`, dragged `SLIDE_M` at the same speed after half the hold,
+    then held `HOLD_S`."""
+    down = push_path(chain, start_q, drop_m, PUSH_AT_S, speed_m_s)
+    if not slide:
+        return down
+    along = straight_path(chain, np.array(down.q_rad[-1]), np.array(SLIDE_M), steps=50)[1:]
+    begin = down.t_s[-1] + HOLD_S / 2
+    ends = np.linspace(0.0, float(np.linalg.norm(SLIDE_M)) / speed_m_s, len(along) + 1)[1:]
+    return down.model_copy(update={
+        "t_s": [*down.t_s, *(begin + ends).tolist()], "q_rad": [*down.q_rad, *along.tolist()],
+    })  # fmt: skip
 
 
 class _Watch:
@@ -173,28 +176,37 @@ async def run_trial(
     return watch.trial(follower, stop_limit_n, depth_m, speed_m_s, seed, case, period)
 
 
-def handover_script(setup: Setup, arm: str, meeting: np.ndarray, speed_m_s: float) -> ArmTrajectory:
-    """`arm`'s TCP driven in a straight line to `meeting` (world) at `speed_m_s`."""
-    mount = next(m for m in setup.scene.arms if m.name == arm)
+HANDOVER_MIDDLE = (-0.10, 0.45, 1.0)
+"""Between the two arms of the default bench, over the table (world) [m]."""
+
+
+def handover_paths(
+    setup: Setup, middle: Sequence[float], speed_m_s: float
+) -> dict[str, ArmTrajectory]:
+    """Each arm's TCP driven in a straight line at `speed_m_s` to a point 1 cm from `middle`
+    (world), the two 2 cm apart along x, as for passing an object; from `PUSH_AT_S`."""
     chain = DHChain(setup.robot)
-    start = np.array(mount.start_q_rad)
-    c, s = math.cos(mount.base_yaw_rad), math.sin(mount.base_yaw_rad)
-    goal = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) @ (meeting - np.array(mount.base_pos_m))
-    delta = goal - chain.tcp_position(start)
-    path = straight_path(chain, start, delta, steps=40)
-    times = PUSH_AT_S + np.linspace(0.0, float(np.linalg.norm(delta)) / speed_m_s, len(path))
-    return ArmTrajectory(t_s=times.tolist(), q_rad=path.tolist(), pedal_s=[[0.5, math.inf]])
+    paths = {}
+    for mount, side in zip(setup.scene.arms, (-1.0, 1.0), strict=True):
+        meeting = np.asarray(middle) + np.array([side * 0.01, 0.0, 0.0])
+        start = np.array(mount.start_q_rad)
+        to_world = base_transform(mount.base_pos_m, mount.base_yaw_rad)
+        goal = to_world[:3, :3].T @ (meeting - to_world[:3, 3])
+        delta = goal - chain.tcp_position(start)
+        path = straight_path(chain, start, delta, steps=40)
+        times = PUSH_AT_S + np.linspace(0.0, float(np.linalg.norm(delta)) / speed_m_s, len(path))
+        paths[mount.name] = ArmTrajectory(
+            t_s=times.tolist(), q_rad=path.tolist(), pedal_s=[[0.5, math.inf]]
+        )
+    return paths
 
 
 async def run_handover(setup: Setup, follower: str, stop_limit_n: float, seed: int) -> Trial:
-    """Both grippers closing on each other between the arms, to points 2 cm apart (their
-    middle moved by up to 2 cm per seed), as for passing an object; then held."""
+    """Both grippers closing on each other (`handover_paths`, their middle moved by up to
+    2 cm per seed), then held."""
     bench = _with(setup, follower, stop_limit_n)
-    middle = np.array([-0.10, 0.45, 1.0]) + np.random.default_rng(seed).uniform(-0.02, 0.02, 3)
-    half_gap = np.array([0.01, 0.0, 0.0])
-    meeting = {"left": middle - half_gap, "right": middle + half_gap}
-    paths = {m.name: handover_script(bench, m.name, meeting[m.name], HANDOVER_SPEED_M_S)
-             for m in bench.scene.arms}  # fmt: skip
+    middle = np.array(HANDOVER_MIDDLE) + np.random.default_rng(seed).uniform(-0.02, 0.02, 3)
+    paths = handover_paths(bench, middle, HANDOVER_SPEED_M_S)
     clock = SimClock()
     leaders = {name: ScriptedLeader(keyframe_script(p), clock) for name, p in paths.items()}
     end = max(p.t_s[-1] for p in paths.values()) + HOLD_S

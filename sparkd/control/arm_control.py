@@ -39,11 +39,8 @@ class Reading:
     def follow_input(self) -> FollowInput:
         """The follower's input of this arm."""
         s, state = self.sample, self.state
-        if s is None:
-            return FollowInput(None, 0.0, self.age_s, state.q, state.joint_torque, state.wrench)
-        return FollowInput(
-            s.q, s.device_time_s, self.age_s, state.q, state.joint_torque, state.wrench
-        )
+        target, at = (None, 0.0) if s is None else (s.q, s.device_time_s)
+        return FollowInput(target, at, self.age_s, state.q, state.joint_torque, state.wrench)
 
 
 class ArmControl:

@@ -16,8 +16,8 @@ class ForceFollower:
 
     An arm without a leader sample is fed its own pose as the leader's, so the batch keeps its
     shape and the clearance term still sees it; its request is dropped. The leaders' velocity
-    for the controller's feed-forward is estimated as the mirror follower does (`mirror`'s
-    filter and hold), and only where the preset feeds any forward.
+    for the controller's feed-forward is the mirror follower's estimate (`Mirror.fresh_velocity`
+    with `mirror`'s filter and hold), taken only where the preset feeds any forward.
     """
 
     def __init__(self, controller: ForceController, arms: list[str], mirror: MirrorParams) -> None:
@@ -28,7 +28,6 @@ class ForceFollower:
             if controller.params.leader_feedforward > 0.0
             else None
         )
-        self._hold_s = mirror.feedforward_hold_s
         self.last: ForceOutput | None = None
         """The latest step's output: M, peak torque and each loss term."""
         self.m = {arm: Samples() for arm in arms}
@@ -53,7 +52,10 @@ class ForceFollower:
             self._tau[k] = i.joint_torque
             self._force[k] = i.wrench[:3]
             if self._velocity is not None:
-                self._qd_leader[k] = self._leader_velocity(self._velocity[arm], i)
+                fresh = self._velocity[arm].fresh_velocity
+                self._qd_leader[k] = (
+                    0.0 if i.q_target is None else fresh(i.q_target, i.leader_time_s, i.age_s)
+                )
         qd_leader = None if self._velocity is None else self._qd_leader
         self.last = out = self.controller.step(
             self._q_leader, self._q, self._tau, dt_s, self._force, qd_leader
@@ -69,14 +71,6 @@ class ForceFollower:
             for k, arm in enumerate(self.arms)
             if inputs[arm].q_target is not None
         }
-
-    def _leader_velocity(self, mirror: Mirror, i: FollowInput) -> np.ndarray | float:
-        """The leader's velocity estimate [rad/s]; 0 without a sample or past the hold (a
-        leader gone quiet must not drag the arm on at its last speed)."""
-        if i.q_target is None:
-            return 0.0
-        v = mirror.leader_velocity(i.q_target, i.leader_time_s)
-        return v if i.age_s <= self._hold_s else 0.0
 
     def blend_ratio(self, arm: str) -> float | None:
         return None if self.last is None else float(self.last.m[self.arms.index(arm)])
