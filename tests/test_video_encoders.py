@@ -6,12 +6,12 @@ from __future__ import annotations
 import fractions
 
 import numpy as np
-from aiortc import RTCRtpSender, rtcrtpsender
 from aiortc.codecs import h264, vpx
 from av import VideoFrame
 
-from sparkd.remote import video_encoders
+from sparkd.remote import aiortc_patches, video_encoders
 from sparkd.setup.remote_params import RemoteParams
+from tests.support.video import vp8_keyframe
 
 
 def frames(n: int, fps: float = 30.0):
@@ -59,24 +59,6 @@ def nal_types(payloads: list[bytes]) -> set[int]:
     return types
 
 
-def vp8_keyframe(payloads: list[bytes]) -> bool:
-    """Whether a frame's RTP payloads start a VP8 keyframe (RFC 7741: the payload descriptor,
-    then the VP8 header's P bit, 0 on a keyframe)."""
-    p = payloads[0]
-    at = 1
-    if p[0] & 0x80:  # X: an extension octet
-        ext = p[1]
-        at = 2
-        if ext & 0x80:  # I: a picture ID, 15 bits when its M bit is set
-            at += 2 if p[at] & 0x80 else 1
-        if ext & 0x40:  # L: TL0PICIDX
-            at += 1
-        if ext & 0x30:  # T or K: TID / KEYIDX
-            at += 1
-    assert p[0] & 0x10 and p[0] & 0x07 == 0  # S, partition 0: the frame's first packet
-    return p[at] & 0x01 == 0
-
-
 def scenes(n: int, fps: float = 30.0):
     """A textured scene panning a pixel a frame, with a little sensor noise: what a camera
     shows, which an encoder can fit into the bitrate it is given."""
@@ -101,43 +83,33 @@ def encoded_bytes(encoder, n: int) -> tuple[list[int], int]:  # type: ignore[no-
     return keys, size
 
 
-def test_the_installed_vp8_encoder_keys_on_the_clock_and_keeps_the_bitrate_range() -> None:
-    factory = rtcrtpsender.get_encoder
-    vp8 = next(c for c in RTCRtpSender.getCapabilities("video").codecs if c.mimeType == "video/VP8")
+def test_a_made_vp8_encoder_keys_on_the_clock_and_keeps_the_bitrate_range() -> None:
     try:
-        video_encoders.install(
-            RemoteParams(video_bitrate_kbps=(1500, 4000), keyframe_interval_s=1.0)
-        )
-        low, high = rtcrtpsender.get_encoder(vp8), rtcrtpsender.get_encoder(vp8)
+        params = RemoteParams(video_bitrate_kbps=(1500, 4000), keyframe_interval_s=1.0)
+        low, high = video_encoders.make("VP8", params), video_encoders.make("VP8", params)
         low.target_bitrate, high.target_bitrate = 1, 10**9  # clamped to 1.5 and 4 Mb/s
         low_keys, low_bytes = encoded_bytes(low, 65)
         high_keys, high_bytes = encoded_bytes(high, 65)
     finally:
-        rtcrtpsender.get_encoder = factory
-        video_encoders.install(RemoteParams())
+        aiortc_patches.set_video_bitrates(None)
     assert low_keys == high_keys == [0, 30, 60]
     # Over the 2 s after the first keyframe, each holds its end of the range.
     low_rate, high_rate = (8 * b / (65 / 30) for b in (low_bytes, high_bytes))
     assert low_rate < 2.5e6 < high_rate, (low_rate, high_rate)
 
 
-def test_the_bitrate_range_and_the_encoders_are_installed() -> None:
-    factory = rtcrtpsender.get_encoder
-    codecs = {c.mimeType: c for c in RTCRtpSender.getCapabilities("video").codecs}
-    vp8, h264_codec = codecs["video/VP8"], codecs["video/H264"]
+def test_made_encoders_have_the_settings_and_the_bitrate_range() -> None:
     try:
-        video_encoders.install(RemoteParams(video_bitrate_kbps=(1500, 4000)))
+        params = RemoteParams(video_bitrate_kbps=(1500, 4000))
+        encoder = video_encoders.make("VP8", params)
         assert (vpx.MIN_BITRATE, vpx.MAX_BITRATE, h264.DEFAULT_BITRATE) == (1.5e6, 4e6, 4e6)
-        # aiortc's senders now get these encoders, with the configured keyframe interval.
-        encoder = rtcrtpsender.get_encoder(vp8)
         assert isinstance(encoder, video_encoders.Vp8Encoder)
         assert encoder.keyframes.interval_s == 1.0
-        assert isinstance(rtcrtpsender.get_encoder(h264_codec), video_encoders.H264Encoder)
+        assert isinstance(video_encoders.make("H264", params), video_encoders.H264Encoder)
         encoder.target_bitrate = 10_000_000  # a generous REMB is clamped to the range
         assert encoder.target_bitrate == 4_000_000
         # Without a range, aiortc's own comes back.
-        video_encoders.install(RemoteParams())
+        video_encoders.make("VP8", RemoteParams())
         assert (vpx.MIN_BITRATE, vpx.MAX_BITRATE, h264.MAX_BITRATE) == (250_000, 1_500_000, 3e6)
     finally:
-        rtcrtpsender.get_encoder = factory
-        video_encoders.install(RemoteParams())
+        aiortc_patches.set_video_bitrates(None)

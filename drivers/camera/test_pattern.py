@@ -43,9 +43,12 @@ class TestPatternCamera:
         return image
 
     async def run(self) -> None:
-        """Draw frames at `fps` until cancelled (drawing takes well under a millisecond)."""
+        """Draw frames at `fps` until cancelled, each in a worker thread: numpy lets go of the
+        GIL while it fills a large picture (a millisecond or more at 720p, on the loop that
+        would hold up every other loop)."""
         period, start, n = 1.0 / self.fps, time.monotonic(), 0
         while True:
-            self._mailbox.put(CameraFrame(self.draw(n), time.monotonic()))
+            image = await asyncio.to_thread(self.draw, n)
+            self._mailbox.put(CameraFrame(image, time.monotonic()))
             n += 1
             await asyncio.sleep(max(0.0, start + n * period - time.monotonic()))

@@ -1,7 +1,8 @@
 """Benchmarks of the remote link, both peers real aiortc on this host (so they share one clock):
 `video.latency_ms.*` and `video.fps.*`, `remote.leader_latency_us`, and the daemon in
 remote-fgc serving two peers (`control.tick_period_us.remote`, `control.overruns.remote`,
-`remote.haptics_delivered_ratio`). What each measures: docs/architecture.md, "The bench".
+`remote.haptics_delivered_ratio`, `video.fps.remote`). What each measures:
+docs/architecture.md, "The bench".
 """
 
 from __future__ import annotations
@@ -294,6 +295,7 @@ async def _load(setup: Setup, duration_s: float) -> dict[str, dict[str, object]]
     # the last a peer received, it produced last − first + 1.
     got = {role: len(set(c["seqs"])) for role, c in counts.items()}
     produced = {role: max(c["seqs"]) - min(c["seqs"]) + 1 for role, c in counts.items()}
+    fps = {role: c["frames"] / duration_s for role, c in counts.items()}
     return {
         "control.tick_period_us.remote": _entry(control.period, "us", 1e6),
         "control.overruns.remote": {
@@ -302,6 +304,9 @@ async def _load(setup: Setup, duration_s: float) -> dict[str, dict[str, object]]
         "remote.haptics_delivered_ratio": {
             "unit": "ratio", "value": sum(got.values()) / sum(produced.values()),
             "per_peer": {role: got[role] / produced[role] for role in counts},
+        },
+        "video.fps.remote": {
+            "unit": "fps", "value": min(fps.values()), "per_peer": fps,
         },
     }  # fmt: skip
 

@@ -1,8 +1,8 @@
 """Every reach of sparkd into aiortc's internals, for what aiortc has no API for: the SCTP
-queues behind a data channel (latest-wins sends) and its video encoders' factory, bitrate range
-and x264 context. These are the only such reaches in sparkd; `tests/test_aiortc_patches.py`
-checks each against the pinned aiortc (`ALLOWED_AIORTC`), so a new release fails there first
-rather than misbehaving quietly.
+queues behind a data channel (latest-wins sends), its video encoders' factory, bitrate range
+and x264 context, and a peer's keyframe requests. These are the only such reaches in sparkd;
+`tests/test_aiortc_patches.py` checks each against the pinned aiortc (`ALLOWED_AIORTC`), so a
+new release fails there first rather than misbehaving quietly.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import logging
 from collections.abc import Callable, Iterator
 
 import av
-from aiortc import RTCDataChannel, rtcrtpsender
+from aiortc import RTCDataChannel, RTCRtpSender, rtcrtpsender
 from aiortc.codecs import get_encoder, h264, vpx
 from aiortc.codecs.base import Encoder
 from aiortc.rtcrtpparameters import RTCRtpCodecParameters
@@ -91,6 +91,24 @@ def install_encoder_factory(make: Callable[[str], Encoder | None]) -> None:
         return made if made is not None else get_encoder(codec)
 
     rtcrtpsender.get_encoder = encoder
+
+
+def forward_keyframe_requests() -> None:
+    """A peer's keyframe request (PLI or FIR) also reaches its sender's track, as the track's
+    `request_keyframe()` where it has one: aiortc tells only the encoder it runs itself, which
+    a track of encoded frames has none of. Installed once per process."""
+    own = RTCRtpSender._send_keyframe
+    if getattr(own, "forwards", False):
+        return
+
+    def send_keyframe(sender: RTCRtpSender) -> None:
+        own(sender)
+        request = getattr(sender.track, "request_keyframe", None)
+        if request is not None:
+            request()
+
+    send_keyframe.forwards = True  # type: ignore[attr-defined]
+    RTCRtpSender._send_keyframe = send_keyframe  # type: ignore[method-assign]
 
 
 Vp8Encoder = vpx.Vp8Encoder

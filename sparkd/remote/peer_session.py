@@ -13,7 +13,6 @@ import logging
 from collections.abc import Callable
 
 from aiortc import (
-    MediaStreamTrack,
     RTCConfiguration,
     RTCDataChannel,
     RTCIceServer,
@@ -24,6 +23,7 @@ from aiortc import (
 from drivers.wire.channel_events import EStop, Event, Heartbeat, decode_event, encode_event
 from drivers.wire.channel_messages import MessageError
 from sparkd.remote import aiortc_patches
+from sparkd.remote.video_track import CameraTrack
 from sparkd.setup.remote_params import RemoteParams
 from sparkd.timing.clock import Clock, now_us
 
@@ -97,7 +97,7 @@ class PeerSession:
         """Messages a viewer sent on `leader`, and events other than heartbeats and the e-stops
         it may send: dropped."""
         self.last_heartbeat_us: int | None = None
-        self.video: MediaStreamTrack | None = None
+        self.video: CameraTrack | None = None
         """The camera track this peer receives, if it asked for video."""
         self.closed = False
         self.connected = asyncio.Event()
@@ -181,3 +181,5 @@ class PeerSession:
         if not self.closed:
             self.closed = True
             await self.pc.close()
+            if self.video is not None:
+                await self.video.close()

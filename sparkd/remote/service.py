@@ -153,9 +153,9 @@ class RemoteSide:
         self._greeted &= self.signalling.sessions
 
     async def run(self) -> None:
-        """Serve until cancelled (a daemon service). aiortc encodes video in the event loop's
-        default thread pool; its threads run niced, so on a small PC an encode waits for the
-        control loop rather than the other way round."""
+        """Serve until cancelled (a daemon service). The event loop's default thread pool
+        (aiortc's work off the loop, the pictures handed to the encoder processes) runs niced,
+        so on a small PC that work waits for the control loop rather than the other way round."""
         loop = asyncio.get_running_loop()
         loop.set_default_executor(ThreadPoolExecutor(initializer=_lower_priority))
         await self.signalling.start()

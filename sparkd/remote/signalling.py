@@ -25,9 +25,8 @@ from pydantic import BaseModel, ValidationError
 from drivers.base import Camera
 from drivers.remote.leader import RemoteLeaders
 from drivers.wire.channel_events import Event
-from sparkd.remote import video_encoders
 from sparkd.remote.peer_session import PeerSession, Role
-from sparkd.remote.video_track import CameraTrack, prefer_codec
+from sparkd.remote.video_track import CameraTrack, install_senders, prefer_codec
 from sparkd.setup.config import ConfigError
 from sparkd.setup.remote_params import RemoteParams, is_loopback, is_wildcard
 from sparkd.timing.clock import Clock
@@ -264,7 +263,7 @@ class Signalling:
         return self.listening.is_set()
 
     async def start(self) -> None:
-        video_encoders.install(self.params)
+        install_senders()
         context = None
         if self.params.tls_cert_file is not None:
             context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
@@ -442,7 +441,7 @@ class Signalling:
         only the preferred codec (aiortc negotiates codecs while applying the offer)."""
         if self.camera is None or "\nm=video " not in sdp:
             return
-        session.video = CameraTrack(self.camera)
+        session.video = CameraTrack(self.camera, self.params)
         transceiver = session.pc.addTransceiver(session.video, direction="sendonly")
         prefer_codec(transceiver, self.params.codec)
 

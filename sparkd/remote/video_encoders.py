@@ -1,8 +1,9 @@
 """aiortc's video encoders with the settings teleoperation needs and aiortc has no API for.
 
 A keyframe at least every `keyframe_interval_s`, H.264 at x264's `ultrafast`, and the bitrate
-range REMB may move the encoder in; `install` sets them (through `aiortc_patches`) for the
-whole process. Why each: docs/architecture.md, "Remote operation" (Video).
+range REMB may move the encoder in; `make` builds one with them (the bitrate range through
+`aiortc_patches`, for the whole process: the encoder process's). Why each:
+docs/architecture.md, "Remote operation" (Video).
 """
 
 from __future__ import annotations
@@ -20,15 +21,17 @@ class KeyframeClock:
 
     def __init__(self, interval_s: float) -> None:
         self.interval_s = interval_s
+        self.last = False
+        """Whether the last frame asked about was to be a keyframe."""
         self._last_s: float | None = None
 
     def due(self, frame: av.VideoFrame, forced: bool) -> bool:
         """Whether `frame` is to be a keyframe (`forced`: the peer asked for one)."""
         t = float(frame.pts * frame.time_base)
-        if forced or self._last_s is None or t - self._last_s >= self.interval_s:
+        self.last = forced or self._last_s is None or t - self._last_s >= self.interval_s
+        if self.last:
             self._last_s = t
-            return True
-        return False
+        return self.last
 
 
 class _Keyframes:
@@ -62,20 +65,13 @@ class H264Encoder(_Keyframes, aiortc_patches.H264EncoderOwnCodec):
         return codec
 
 
-def install(params: RemoteParams) -> None:
-    """Make every video sender of this process use `params`' encoder settings."""
+def make(codec: str, params: RemoteParams) -> Vp8Encoder | H264Encoder:
+    """An encoder of `codec` ("VP8" or "H264") with `params`' keyframe interval; it and every
+    other encoder of this process clamp the receiver's bitrate to `params`' range."""
     range_bps = None
     if params.video_bitrate_kbps is not None:
         low, high = (1000 * k for k in params.video_bitrate_kbps)
         range_bps = (low, high, high)  # the encoder starts at the top of the range
     aiortc_patches.set_video_bitrates(range_bps)
-    interval_s = params.keyframe_interval_s
-
-    def encoder(mime: str) -> Vp8Encoder | H264Encoder | None:
-        if mime == "video/vp8":
-            return Vp8Encoder(interval_s)
-        if mime == "video/h264":
-            return H264Encoder(interval_s)
-        return None  # aiortc's own
-
-    aiortc_patches.install_encoder_factory(encoder)
+    encoders = {"VP8": Vp8Encoder, "H264": H264Encoder}
+    return encoders[codec](params.keyframe_interval_s)

@@ -1,57 +1,111 @@
-"""The robot's video: a `Camera`'s newest frame as an aiortc video track.
+"""The robot's video: a `Camera`'s newest frame, encoded in a process of its own, as an aiortc
+video track.
 
-Each encode takes the camera's newest frame (never a queue), its pts the capture time on the
-90 kHz clock; the picture is copied into the video frame by numpy in a worker thread, off the
-GIL. Why both: docs/architecture.md, "Remote operation" (Video).
+Each frame the sender asks for is the camera's newest (never a queue), its pts the capture
+time on the 90 kHz clock. The track hands aiortc frames already encoded and packetized
+(`EncodedFrame`), which a sender passes through `PrePacked`; a peer's keyframe requests and
+bitrate estimate come back to the track for the next frame. Why: docs/architecture.md,
+"Remote operation" (Video).
 """
 
 from __future__ import annotations
 
-import asyncio
-import fractions
+import logging
 import time
+from dataclasses import dataclass
 
-import numpy as np
 from aiortc import MediaStreamTrack, RTCRtpSender
+from aiortc.codecs.base import Encoder
+from aiortc.mediastreams import MediaStreamError
 from aiortc.rtcrtptransceiver import RTCRtpTransceiver
-from av import VideoFrame
 
 from drivers.base import Camera
+from sparkd.remote import aiortc_patches
+from sparkd.remote.encoder_process import CLOCK_RATE, EncoderError, EncoderProcess
+from sparkd.setup.remote_params import RemoteParams
 
-CLOCK_RATE = 90_000
-TIME_BASE = fractions.Fraction(1, CLOCK_RATE)
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class EncodedFrame:
+    """A frame as `CameraTrack` gives it to its sender: RTP payloads and their timestamp."""
+
+    payloads: list[bytes]
+    timestamp: int
+    track: CameraTrack
+    """Where the sender's bitrate estimate goes (`PrePacked`)."""
 
 
 class CameraTrack(MediaStreamTrack):
-    """A video track of `camera`'s frames, stamped with their capture times."""
+    """A video track of `camera`'s frames, stamped with their capture times, in `params`'
+    codec and encoder settings."""
 
     kind = "video"
 
-    def __init__(self, camera: Camera) -> None:
+    def __init__(self, camera: Camera, params: RemoteParams) -> None:
         super().__init__()
         self.camera = camera
         self.epoch_s = time.monotonic()
         self.sent = 0
+        self.keyframes = 0
+        """Frames sent as keyframes."""
+        self.bitrate_bps = 0
+        """The receiver's latest estimate (REMB) [bit/s]; 0 until it sends one."""
+        self._keyframe_asked = False
+        self._encoder = EncoderProcess(params.codec, params)
         self._last_s = self.epoch_s
 
-    async def recv(self) -> VideoFrame:
+    def request_keyframe(self) -> None:
+        """The peer asked for a keyframe (PLI or FIR): the next frame is one."""
+        self._keyframe_asked = True
+
+    async def recv(self) -> EncodedFrame:
         frame = await self.camera.next_frame(self._last_s)
         self._last_s = frame.captured_s
-        video = await asyncio.to_thread(video_frame, frame.image)
-        video.pts = round((frame.captured_s - self.epoch_s) * CLOCK_RATE)
-        video.time_base = TIME_BASE
+        pts = round((frame.captured_s - self.epoch_s) * CLOCK_RATE)
+        asked, self._keyframe_asked = self._keyframe_asked, False
+        try:
+            encoded = await self._encoder.encode(frame.image, pts, asked, self.bitrate_bps)
+        except EncoderError as e:
+            log.warning("video stops for this peer: %s", e)
+            self.stop()
+            raise MediaStreamError(str(e)) from e
         self.sent += 1
-        return video
+        self.keyframes += encoded.keyframe
+        return EncodedFrame(encoded.payloads, encoded.timestamp, self)
+
+    async def close(self) -> None:
+        """End the track and its encoder process."""
+        self.stop()
+        await self._encoder.close()
 
 
-def video_frame(image: np.ndarray) -> VideoFrame:
-    """`image` (RGB, uint8, shape (h, w, 3)) as an rgb24 video frame, copied without the GIL."""
-    height, width, _ = image.shape
-    video = VideoFrame(width, height, "rgb24")
-    plane = video.planes[0]  # its rows may be padded past 3·width bytes
-    rows = np.frombuffer(plane, np.uint8).reshape(height, plane.line_size)
-    rows[:, : 3 * width] = image.reshape(height, 3 * width)
-    return video
+class PrePacked(Encoder):
+    """A sender's encoder for `CameraTrack`: its frames come encoded, so this passes their
+    payloads on and gives the track the bitrate the receiver asks for (REMB)."""
+
+    def __init__(self) -> None:
+        self.target_bitrate = 0
+        """Set by the sender from the receiver's REMB [bit/s]."""
+
+    def encode(self, frame, force_keyframe: bool = False):  # type: ignore[no-untyped-def]
+        raise TypeError("a sparkd video sender takes encoded frames (CameraTrack) only")
+
+    def reset(self) -> None:
+        """Nothing to discard: each `CameraTrack` has an encoder process of its own."""
+
+    def pack(self, packet: EncodedFrame) -> tuple[list[bytes], int]:  # type: ignore[override]
+        packet.track.bitrate_bps = self.target_bitrate
+        return packet.payloads, packet.timestamp
+
+
+def install_senders() -> None:
+    """Make every video sender of this process take `CameraTrack`'s encoded frames and pass a
+    peer's keyframe requests to it."""
+    video = ("video/vp8", "video/h264")
+    aiortc_patches.install_encoder_factory(lambda mime: PrePacked() if mime in video else None)
+    aiortc_patches.forward_keyframe_requests()
 
 
 def prefer_codec(transceiver: RTCRtpTransceiver, codec: str) -> None:
