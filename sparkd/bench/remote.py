@@ -215,9 +215,10 @@ def _peers_process(
     conn: Connection, setup_json: str, url: str, tokens: dict[str, str | None]
 ) -> None:
     """The peers' process: an operator and a viewer on the robot at `url` (`_peers`). It runs
-    at the lowest priority: on the robot PC the peers are other machines, so what they take
-    here is the bench host's, not the robot's, and the robot's process comes first."""
-    os.nice(19)
+    only on CPU time the robot leaves (SCHED_IDLE): on the robot PC the peers are other
+    machines, so what they take here is the bench host's, not the robot's, and the robot's
+    process comes first (a niced process still holds a CPU for its time slice)."""
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     asyncio.run(_peers(conn, Setup.model_validate_json(setup_json), url, tokens))
 
 
