@@ -10,6 +10,8 @@ from drivers.wire.channel_events import (
     Heartbeat,
     Hello,
     Status,
+    TrialCommand,
+    TrialStatus,
     decode_event,
     encode_event,
 )
@@ -27,6 +29,11 @@ from drivers.wire.channel_messages import MessageError
             arms={"left": ArmStatus(mode="engaged", reason="", estops=2, q_rad=[0.1] * 6)},
             leader_delay_ms=1.5,
         ),
+        TrialCommand(action="start", task="chess", operator="ada"),
+        TrialCommand(action="abort"),
+        Status(
+            arms={}, trial=TrialStatus(id="ab12", task="chess", time_s=3.5, paused=True, estops=1)
+        ),
     ],
 )
 def test_events_round_trip(event: object) -> None:
@@ -42,6 +49,8 @@ def test_events_round_trip(event: object) -> None:
         ('{"type": "heartbeat", "t_us": -1}', "t_us"),
         ('{"type": "estop", "extra": 1}', "extra"),
         (b"\xff\xfe", "bad event"),
+        ('{"type": "trial", "action": "win"}', "action"),
+        ('{"type": "trial", "action": "start", "task": "' + "x" * 65 + '"}', "task"),
     ],
 )
 def test_bad_events_are_refused_by_name(data: str | bytes, match: str) -> None:

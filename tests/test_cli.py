@@ -113,6 +113,34 @@ def test_bad_options_are_refused_with_a_reason() -> None:
     assert done.returncode == 2 and "nope.toml: no such file" in done.stderr
 
 
+def test_a_daemon_killed_mid_trial_leaves_it_for_the_next_to_append_as_incomplete(
+    tmp_path: Path,
+) -> None:
+    trials, report = tmp_path / "trials.jsonl", tmp_path / "r.json"
+    runner = subprocess.Popen(
+        [sys.executable, "-m", "tests.support.trial_runner", str(trials)],
+        stdout=subprocess.PIPE, text=True, cwd=Path(__file__).parent.parent,
+    )  # fmt: skip
+    try:
+        assert runner.stdout is not None and runner.stdout.readline() == "noted\n"
+    finally:
+        runner.kill()  # SIGKILL: nothing of the daemon's runs after this
+        runner.wait()
+    assert not trials.exists()  # no trial finished, only the running note
+    done = sparkd("--clock", "sim", "--duration", "1", "--trials", str(trials),
+                  "--report", str(report))  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "did not finish: appended as incomplete" in done.stderr
+    (line,) = trials.read_text().splitlines()
+    trial = json.loads(line)
+    assert (trial["task"], trial["operator"], trial["outcome"]) == ("press", "ada", "incomplete")
+    assert [e["cause"] for e in trial["estops"]] == ["protective_stop"]
+    assert trial["wall_s"] > trial["time_s"] > 0  # paused since the e-stop
+    assert json.loads(report.read_text())["trials"] == []  # none ran in this run
+    done = sparkd("--clock", "sim", "--duration", "1", "--trials", str(tmp_path / "no/t.jsonl"))
+    assert done.returncode == 2 and "--trials" in done.stderr and "No such file" in done.stderr
+
+
 def test_an_unknown_command_is_refused_naming_the_commands() -> None:
     done = sparkd("study", "--help")
     assert done.returncode == 2 and done.stdout == ""

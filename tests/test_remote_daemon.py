@@ -14,8 +14,16 @@ import numpy as np
 import pytest
 
 from controllers.guard import ArmMode
-from drivers.base import LeaderError
-from drivers.wire.channel_events import EStop, Hello, Status, encode_event
+from drivers.base import LeaderError, SafetyMode
+from drivers.wire.channel_events import (
+    Error,
+    EStop,
+    Hello,
+    Recover,
+    Status,
+    TrialCommand,
+    encode_event,
+)
 from drivers.wire.channel_messages import (
     LeaderArmSample,
     LeaderMessage,
@@ -166,6 +174,81 @@ async def test_anyones_estop_holds_the_arms_until_the_operators_pedal_comes_up(
             return status.arms["left"].mode == "idle"
 
         await until(reported_idle, 1.0, "the status event shows the arm stopped")
+        for peer in (pc, viewer):
+            await peer.close()
+
+
+async def test_the_operator_runs_a_trial_whose_timer_waits_out_a_viewers_estop(
+    setup: Setup,
+) -> None:
+    async with remote_daemon(setup) as (daemon, remote):
+        guard = daemon.controls["left"].guard
+        trials = remote.trials
+        assert trials is not None
+        events: list[object] = []
+        url = remote.signalling.url
+        _, pc, channels = await connect(url, "operator", token(remote), events)
+        _, viewer, vchannels = await connect(url, "viewer", token(remote, Role.VIEWER))
+        assert channels is not None and vchannels is not None
+        # A viewer may not start one: refused and counted, nothing starts.
+        vchannels["events"].send(encode_event(TrialCommand(action="start", task="chess")))
+        session = next(s for s in remote.signalling.sessions if s.role is Role.VIEWER)
+        await until(lambda: session.refused_control == 1, 1.0, "the viewer's trial refused")
+        assert trials.current is None
+        channels["events"].send(encode_event(TrialCommand(action="start", task="chess",
+                                                          operator="ada")))  # fmt: skip
+        await until(lambda: trials.current is not None, 1.0, "the trial started")
+        channels["events"].send(encode_event(TrialCommand(action="start", task="chess")))
+        await until(lambda: any(isinstance(e, Error) for e in events), 1.0, "an error")
+        error = next(e for e in events if isinstance(e, Error))
+        assert "trial start" in error.text and "is running" in error.text
+        stream = Stream(setup, daemon, channels)
+        await press(remote, stream)
+        await until(lambda: guard.mode is ArmMode.ENGAGED, 3.0, "engaged")
+        vchannels["events"].send(encode_event(EStop()))
+        await until(lambda: trials.current.paused, 1.0, "the timer paused")  # type: ignore[union-attr]
+
+        def shown_paused() -> bool:
+            status = [e for e in events if isinstance(e, Status)][-1]
+            return status.trial is not None and status.trial.paused and status.trial.estops >= 1
+
+        await until(shown_paused, 1.0, "the status event shows the paused trial")
+        await press(remote, stream)
+        await until(lambda: not trials.current.paused, 3.0, "re-engaged: the timer runs")  # type: ignore[union-attr]
+        channels["events"].send(encode_event(TrialCommand(action="success")))
+        await until(lambda: trials.finished, 1.0, "the trial ended")
+        await stream.stop()
+        (record,) = trials.finished
+        assert (record.task, record.operator, record.outcome) == ("chess", "ada", "success")
+        assert {e.cause for e in record.estops} == {"viewer_estop"}
+        assert record.time_s < record.wall_s - 0.05  # the pause is not in the task's time
+        for peer in (pc, viewer):
+            await peer.close()
+
+
+async def test_only_the_operator_recovers_a_protective_stop_from_afar(setup: Setup) -> None:
+    async with remote_daemon(setup) as (daemon, remote):
+        control = daemon.controls["left"]
+        events: list[object] = []
+        url = remote.signalling.url
+        _, pc, channels = await connect(url, "operator", token(remote), events)
+        _, viewer, vchannels = await connect(url, "viewer", token(remote, Role.VIEWER))
+        assert channels is not None and vchannels is not None
+        control.arm.protective_stop()  # what a client's triggerProtectiveStop does
+        await until(lambda: control.snapshot.protective_stop, 1.0, "the guard saw the stop")
+        vchannels["events"].send(encode_event(Recover()))
+        session = next(s for s in remote.signalling.sessions if s.role is Role.VIEWER)
+        await until(lambda: session.refused_control == 1, 1.0, "the viewer's recover refused")
+        assert control.arm.state().safety_mode is SafetyMode.PROTECTIVE_STOP
+        channels["events"].send(encode_event(Recover()))
+        await until(lambda: not control.snapshot.protective_stop, 1.0, "recovered")
+        assert control.arm.state().safety_mode is SafetyMode.NORMAL
+        assert control.snapshot.mode is ArmMode.IDLE  # it moves only after a new pedal press
+        channels["events"].send(encode_event(Recover()))  # nothing left to recover
+        await until(lambda: any(isinstance(e, Error) for e in events), 1.0, "an error")
+        assert "no arm is in a protective stop" in next(
+            e.text for e in events if isinstance(e, Error)
+        )
         for peer in (pc, viewer):
             await peer.close()
 

@@ -1,8 +1,10 @@
 """The `events` data channel: reliable, ordered JSON, one object per message, versioned.
 
-Peer → robot `heartbeat` and `estop`; robot → peer `hello`, `status` (2 Hz), `heartbeat` (the
-answer, with `echo_us`) and `error`. Anything else, or a malformed object, raises
-`MessageError` (from `drivers.wire.channel_messages`). The fields: docs/protocol.md, "Events".
+Peer → robot `heartbeat`, `estop` and (the operator's) `trial` and `recover`; robot → peer
+`hello`, `status` (2 Hz, with the trial in progress), `heartbeat` (the answer, with `echo_us`)
+and `error`.
+Anything else, or a malformed object, raises `MessageError` (from
+`drivers.wire.channel_messages`). The fields: docs/protocol.md, "Events".
 """
 
 from __future__ import annotations
@@ -33,6 +35,23 @@ class EStop(_Event):
     type: Literal["estop"] = "estop"
 
 
+class Recover(_Event):
+    """Recover every arm in a protective stop, as SIGUSR1 does on the robot PC."""
+
+    type: Literal["recover"] = "recover"
+
+
+class TrialCommand(_Event):
+    """Start a trial of `task`, or end the one running with its outcome."""
+
+    type: Literal["trial"] = "trial"
+    action: Literal["start", "success", "fail", "abort"]
+    task: str | None = Field(default=None, max_length=64)
+    """The task of a trial to start."""
+    operator: str = Field(default="", max_length=64)
+    """Who operates, for the record."""
+
+
 class Hello(_Event):
     type: Literal["hello"] = "hello"
     mode: str
@@ -51,9 +70,22 @@ class ArmStatus(BaseModel):
     """The arm's measured joint angles [rad]: where the viewer's virtual leader starts."""
 
 
+class TrialStatus(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    id: str
+    task: str
+    time_s: float = Field(ge=0)
+    """The task timer [s]."""
+    paused: bool
+    """The timer waits for the arms an e-stop stopped to be engaged again."""
+    estops: int = Field(ge=0)
+
+
 class Status(_Event):
     type: Literal["status"] = "status"
     arms: dict[str, ArmStatus]
+    trial: TrialStatus | None = None
+    """The trial in progress, if any."""
     leader_delay_ms: float | None = None
     """How much later than the fastest recent delivery the operator's newest leader message
     arrived [ms]; None without an operator, or before its first."""
@@ -64,7 +96,10 @@ class Error(_Event):
     text: str = Field(max_length=500)
 
 
-Event = Annotated[Heartbeat | EStop | Hello | Status | Error, Field(discriminator="type")]
+Event = Annotated[
+    Heartbeat | EStop | Recover | TrialCommand | Hello | Status | Error,
+    Field(discriminator="type"),
+]
 _EVENT: TypeAdapter[Event] = TypeAdapter(Event)
 
 

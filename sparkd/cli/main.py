@@ -1,6 +1,6 @@
-"""The `sparkd` command: `run` (the default), `operator`, `check`, `calibrate`, `bench` and
-`sim`. Each command's modules load only when it runs: `sparkd sim ur` never loads torch, and
-`run --backend ur` with the mirror follower loads neither torch nor MuJoCo."""
+"""The `sparkd` command: `run` (the default), `operator`, `check`, `calibrate`, `bench`,
+`trials` and `sim`. Each command's modules load only when it runs: `sparkd sim ur` never loads
+torch, and `run --backend ur` with the mirror follower loads neither torch nor MuJoCo."""
 
 from __future__ import annotations
 
@@ -53,6 +53,9 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--report", type=Path, default=None, help="write the run report (JSON)")
     run.add_argument("--status", action="store_true", help="print a live status line")
+    run.add_argument(
+        "--trials", type=Path, default=None, help="append each trial to this JSONL file"
+    )
     op = sub.add_parser("operator", help="the operator's bridge: local leaders to a remote robot")
     op.add_argument("--robot", required=True, help="the robot's URL (http[s]://host:port)")
     op.add_argument("--token-file", type=Path, default=None, help="the operator token")
@@ -77,6 +80,11 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--trials", type=int, default=10, help="estops: trials per condition")
     bench.add_argument("--inputs", type=int, default=10**6, help="fuzz: generated inputs")
     bench.add_argument("--out", type=Path, default=Path("bench"), help="folder of the results")
+    trials = sub.add_parser("trials", help="the trials files' report")
+    trials_sub = trials.add_subparsers(dest="action", required=True)
+    report = trials_sub.add_parser("report", help="time and e-stops per task and mode")
+    report.add_argument("files", type=Path, nargs="+", help="trials files (JSONL)")
+    report.add_argument("--out", type=Path, default=Path("trials-report"), help="folder to write")
     sim = sub.add_parser("sim", help="device emulators for manual use")
     sim_sub = sim.add_subparsers(dest="device", required=True)
     esp = sim_sub.add_parser("esp32", help="emulated SPARK arms (and gloves) on ptys")
@@ -136,6 +144,10 @@ def main(argv: list[str] | None = None) -> int:
             from sparkd.cli.operator import run_operator
 
             asyncio.run(run_operator(args))
+        elif args.command == "trials":
+            from sparkd.cli.trials import write_report
+
+            print(write_report(args.files, args.out), end="")
         elif args.command == "sim" and args.device == "ur":
             from sparkd.cli.emulators import serve_ur
 

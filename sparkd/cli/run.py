@@ -14,9 +14,11 @@ from sparkd.remote.service import RemoteSide
 from sparkd.setup.config import ConfigError, Setup, load_setup
 from sparkd.setup.modes import Mode
 from sparkd.timing.clock import Clock, RealClock, SimClock
+from sparkd.trials.trials_file import TrialsFile
 from sparkd.wiring.leaders import make_gloves, make_leaders
 from sparkd.wiring.remote import camera, remote_side, remote_sources
 from sparkd.wiring.robot import build_sim, build_ur, for_mode, open_ur_arms
+from sparkd.wiring.trials import attach_trials
 
 
 def _sources(
@@ -37,11 +39,24 @@ def _sources(
     return leaders, gloves, [remote.run], remote
 
 
+def _trials_file(args: argparse.Namespace) -> TrialsFile | None:
+    """`--trials`' file, which must be one sparkd may append to."""
+    if args.trials is None:
+        return None
+    try:
+        with args.trials.open("a", encoding="utf-8"):
+            pass
+    except OSError as e:
+        raise ConfigError(f"--trials {args.trials}: {e.strerror}") from None
+    return TrialsFile(args.trials)
+
+
 async def run_daemon(args: argparse.Namespace) -> dict:
     """`sparkd run`: until Ctrl-C, SIGTERM or `--duration`; the run report."""
     mode = Mode(args.mode)
     setup = for_mode(load_setup(args.config), mode, args.follower)
     clock: Clock = SimClock() if args.clock == "sim" else RealClock()
+    file = _trials_file(args)
     # Leaders and the remote side first: their errors (a token file, a port) then come before
     # the UR link workers are up, with nothing to close.
     leaders, gloves, jobs, remote = _sources(args, mode, setup, clock)
@@ -50,6 +65,7 @@ async def run_daemon(args: argparse.Namespace) -> dict:
         daemon = build_sim(setup, clock, leaders, gloves, jobs)
     else:
         daemon = build_ur(setup, clock, leaders, arms, gloves, jobs)
+    trials = attach_trials(daemon, mode, file)
     if remote is not None:
         try:
             video = camera(setup, daemon)
@@ -57,7 +73,7 @@ async def run_daemon(args: argparse.Namespace) -> dict:
             for close in daemon.closers:  # the UR link workers are up already
                 await close()
             raise
-        remote.attach(daemon, video, 1.0 / setup.glove.map.rate_hz)
+        remote.attach(daemon, video, 1.0 / setup.glove.map.rate_hz, trials=trials)
         print(f"sparkd: {mode.value}: open the viewer at {remote.signalling.invitation}",
               file=sys.stderr, flush=True)  # fmt: skip
     if args.status:
@@ -68,6 +84,7 @@ async def run_daemon(args: argparse.Namespace) -> dict:
     result = report(daemon, args.mode, args.backend, args.clock, duration)
     if remote is not None:
         result["remote"] = remote.report()
+    result["trials"] = [t.model_dump() for t in trials.finished]
     return result
 
 

@@ -110,6 +110,10 @@ class Daemon:
         """Another coroutine to run beside the loops (a camera, say); before `start`."""
         self.services = [*self.services, service]
 
+    def add_closer(self, close: Service) -> None:
+        """Another coroutine to run last at shutdown, once the arms are at rest."""
+        self.closers = [*self.closers, close]
+
     def start(self) -> None:
         """Start every loop as a task of the running event loop. What exists by now is frozen
         out of the garbage collector: a full collection walking torch's and MuJoCo's objects
@@ -152,6 +156,15 @@ class Daemon:
         """Unlock `arm`'s protective stop; it moves again only after a new pedal press."""
         return asyncio.create_task(self.controls[arm].arm.recover(), name=f"recover-{arm}")
 
+    def recover_protective_stops(self) -> list[str]:
+        """Recover every arm whose guard is in a protective stop, each moving again only after
+        its pedal is released and pressed; the arms asked (the outcome is logged)."""
+        stopped = [name for name, c in self.controls.items() if c.snapshot.protective_stop]
+        for name in stopped:
+            log.warning("%s: recovering from the protective stop", name)
+            self.request_recover(name).add_done_callback(_recovered(name))
+        return stopped
+
     @property
     def stop_time_s(self) -> float:
         """Longest time any stop can take: the top speed over the stop deceleration [s]."""
@@ -183,3 +196,13 @@ class Daemon:
         await self.shutdown()
         if self.failure is not None:
             raise ServiceFailed(self.failure, "the arms were stopped first") from self.failure
+
+
+def _recovered(name: str) -> Callable[[asyncio.Task[None]], None]:
+    def done(task: asyncio.Task[None]) -> None:
+        if not task.cancelled() and task.exception() is not None:
+            log.error("%s: recovery failed: %s", name, task.exception())
+        elif not task.cancelled():
+            log.warning("%s: recovered; release and press the pedal to move", name)
+
+    return done

@@ -23,6 +23,7 @@ class ArmTelemetry:
         self.engaged_ticks = 0
         self.last: GuardOutput | None = None
         self._window_error = 0.0
+        self._window_force = 0.0
 
     def record(self, state: ArmState, age_s: float, out: GuardOutput) -> None:
         self.last = out
@@ -32,6 +33,7 @@ class ArmTelemetry:
         f = state.wrench[:3]
         force = float(np.sqrt(f @ f))
         self.peak_tcp_force_n = max(self.peak_tcp_force_n, force)
+        self._window_force = max(self._window_force, force)
         if out.mode is ArmMode.ENGAGED:
             error = out.gap_rad  # the guard measured it against the same leader sample
             self.tracking_error.record(error)
@@ -47,3 +49,8 @@ class ArmTelemetry:
         """The largest tracking error since the last call [rad]."""
         error, self._window_error = self._window_error, 0.0
         return error
+
+    def take_window_force(self) -> float:
+        """The largest TCP force since the last call [N] (a trial's peak, tick by tick)."""
+        force, self._window_force = self._window_force, 0.0
+        return force

@@ -15,7 +15,17 @@ from concurrent.futures import ThreadPoolExecutor
 from drivers.base import Camera
 from drivers.remote.glove import RemoteGlove
 from drivers.remote.leader import RemoteLeaders
-from drivers.wire.channel_events import ArmStatus, EStop, Event, Hello, Status
+from drivers.wire.channel_events import (
+    ArmStatus,
+    Error,
+    EStop,
+    Event,
+    Hello,
+    Recover,
+    Status,
+    TrialCommand,
+    TrialStatus,
+)
 from drivers.wire.channel_messages import (
     HapticsArm,
     HapticsMessage,
@@ -28,6 +38,7 @@ from sparkd.remote.peer_session import PeerSession, Role
 from sparkd.remote.signalling import Signalling, ViewerConfig
 from sparkd.setup.remote_params import RemoteParams
 from sparkd.timing.clock import Clock, now_us
+from sparkd.trials.service import TrialError, Trials
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +71,10 @@ class RemoteSide:
         self.haptics_skipped = 0
         """Sends left out because a peer's channel was still busy."""
         self._seq = 0
+        self.trials: Trials | None = None
+        """The daemon's trials, which the operator starts and ends (set by `attach`)."""
+        self.daemon: Daemon | None = None
+        """The daemon whose arms the operator's `recover` recovers (set by `attach`)."""
 
     def haptics_tick(self, controls: dict[str, ArmControl]) -> None:
         """One haptics message to every peer whose channel is open: one still connecting, or
@@ -106,10 +121,12 @@ class RemoteSide:
         camera: Camera | None,
         haptics_period_s: float,
         status_period_s: float = 0.5,
+        trials: Trials | None = None,
     ) -> None:
         """Wire into `daemon`, before it starts: `camera` (the scene camera exists only with
-        the daemon's world) as the peers' video and a service, and the haptics and status
-        senders as loops."""
+        the daemon's world) as the peers' video and a service, the haptics and status senders
+        as loops, and `trials` to the operator's trial events and the peers' e-stops."""
+        self.trials, self.daemon = trials, daemon
         if camera is not None:
             self.signalling.camera = camera
             daemon.add_service(camera.run)
@@ -125,7 +142,32 @@ class RemoteSide:
             log.warning("%s e-stop: every arm disengages until the pedal is released",
                         session.role.value)  # fmt: skip
             self.estops[session.role] += 1
+            if self.trials is not None:
+                cause = "operator_estop" if session.role is Role.OPERATOR else "viewer_estop"
+                self.trials.estop(cause)
             self.leaders.estop()
+        elif isinstance(event, TrialCommand):
+            self._trial(session, event)
+        elif isinstance(event, Recover) and self.daemon is not None:
+            self._recover(session, self.daemon)
+
+    def _recover(self, session: PeerSession, daemon: Daemon) -> None:
+        """The operator's `recover` (a viewer's never gets here), as SIGUSR1 on the robot PC."""
+        if not daemon.recover_protective_stops():
+            session.send_event(Error(text="recover: no arm is in a protective stop"))
+
+    def _trial(self, session: PeerSession, command: TrialCommand) -> None:
+        """The operator's trial event (a viewer's never gets here); what cannot be done now is
+        answered with an error event saying why."""
+        try:
+            if self.trials is None:
+                raise TrialError("this robot runs no trials")
+            if command.action == "start":
+                self.trials.start(command.task or "", command.operator)
+            else:
+                self.trials.finish(command.action)
+        except TrialError as e:
+            session.send_event(Error(text=f"trial {command.action}: {e}"))
 
     def status_tick(self, controls: dict[str, ArmControl]) -> None:
         """Each arm's guard mode, protective stops and pose, and the leader messages' delay, to
@@ -140,7 +182,8 @@ class RemoteSide:
                 q_rad=snap.q_rad.tolist(),
             )
         delay_s = None if self.signalling.operator is None else self.leaders.delay_s
-        status = Status(arms=arms, leader_delay_ms=None if delay_s is None else delay_s * 1e3)
+        delay_ms = None if delay_s is None else delay_s * 1e3
+        status = Status(arms=arms, trial=self._trial_status(), leader_delay_ms=delay_ms)
         for session in list(self.signalling.sessions):
             if session not in self._greeted and session.channels["events"].readyState == "open":
                 hello = Hello(
@@ -151,6 +194,13 @@ class RemoteSide:
                 self._greeted.add(session)
             session.send_event(status)
         self._greeted &= self.signalling.sessions
+
+    def _trial_status(self) -> TrialStatus | None:
+        trial = None if self.trials is None else self.trials.current
+        if trial is None:
+            return None
+        return TrialStatus(id=trial.id, task=trial.task, time_s=trial.time_s(self.clock.now()),
+                           paused=trial.paused, estops=len(trial.estops))  # fmt: skip
 
     async def run(self) -> None:
         """Serve until cancelled (a daemon service). The event loop's default thread pool

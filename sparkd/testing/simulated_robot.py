@@ -16,6 +16,7 @@ from sparkd.setup.modes import Mode
 from sparkd.timing.clock import RealClock
 from sparkd.wiring.remote import remote_side, remote_sources
 from sparkd.wiring.robot import build_sim, for_mode
+from sparkd.wiring.trials import attach_trials
 
 
 @contextlib.asynccontextmanager
@@ -36,8 +37,9 @@ async def simulated_robot(
     remote = remote_side(setup, mode, clock, virtual_leader=True)
     leaders, gloves = remote_sources(remote, mode)
     daemon = build_sim(setup, clock, leaders, gloves, [remote.run])
+    trials = attach_trials(daemon, mode, None)
     remote.attach(daemon, camera, haptics_period_s or 1.0 / setup.glove.map.rate_hz,
-                  status_period_s)  # fmt: skip
+                  status_period_s, trials)  # fmt: skip
     daemon.start()
     served = asyncio.create_task(remote.signalling.listening.wait())
     failed = asyncio.create_task(daemon.failed.wait())
