@@ -20,6 +20,14 @@ settings.register_profile("thorough", deadline=None, max_examples=100 * THOROUGH
 settings.load_profile(PROFILE)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _own_runtime_dir(tmp_path_factory: pytest.TempPathFactory) -> None:
+    """Daemons the tests start (and their subprocesses) put their control socket in a folder
+    of the test run's own, never where a daemon of the developer's listens."""
+    os.environ.pop("RUNTIME_DIRECTORY", None)
+    os.environ["XDG_RUNTIME_DIR"] = str(tmp_path_factory.mktemp("runtime"))
+
+
 @pytest.fixture(scope="session")
 def setup() -> Setup:
     return load_setup(CONFIGS / "sim.toml")

@@ -14,6 +14,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from drivers.wire.channel_messages import MessageError
+from drivers.wire.validation import first_error
 
 EVENTS_VERSION = 1
 
@@ -108,9 +109,7 @@ def decode_event(data: bytes | str) -> Event:
     try:
         return _EVENT.validate_json(data)
     except ValidationError as e:
-        first = e.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "event"
-        raise MessageError(f"bad event: {where}: {first['msg']}") from None
+        raise MessageError(f"bad event: {first_error(e, 'event')}") from None
 
 
 def encode_event(event: Event) -> str:

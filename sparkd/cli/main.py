@@ -15,6 +15,8 @@ from sparkd.control.daemon import ServiceFailed
 from sparkd.setup.config import DEFAULT_SETUP, ConfigError, load_setup
 from sparkd.setup.modes import Mode
 
+SOCKET_HELP = "the daemon's control socket (default: in the runtime directory)"
+
 
 def calibration_path(args: argparse.Namespace) -> Path:
     return args.calibration or args.config.parent / "calibration.toml"
@@ -56,6 +58,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--trials", type=Path, default=None, help="append each trial to this JSONL file"
     )
+    run.add_argument("--control-socket", default=None, help=SOCKET_HELP + "; off: none")
     op = sub.add_parser("operator", help="the operator's bridge: local leaders to a remote robot")
     op.add_argument("--robot", required=True, help="the robot's URL (http[s]://host:port)")
     op.add_argument("--token-file", type=Path, default=None, help="the operator token")
@@ -80,6 +83,11 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--trials", type=int, default=10, help="estops: trials per condition")
     bench.add_argument("--inputs", type=int, default=10**6, help="fuzz: generated inputs")
     bench.add_argument("--out", type=Path, default=Path("bench"), help="folder of the results")
+    trial = sub.add_parser("trial", help="trials and recovery of the daemon on this PC")
+    trial.add_argument("action", choices=["start", "success", "fail", "abort", "recover", "status"])
+    trial.add_argument("task", nargs="?", default=None, help="start: the task")
+    trial.add_argument("--operator", default="", help="start: who operates")
+    trial.add_argument("--control-socket", type=Path, default=None, help=SOCKET_HELP)
     trials = sub.add_parser("trials", help="the trials files' report")
     trials_sub = trials.add_subparsers(dest="action", required=True)
     report = trials_sub.add_parser("report", help="time and e-stops per task and mode")
@@ -144,6 +152,10 @@ def main(argv: list[str] | None = None) -> int:
             from sparkd.cli.operator import run_operator
 
             asyncio.run(run_operator(args))
+        elif args.command == "trial":
+            from sparkd.cli.trial import run_trial
+
+            return run_trial(args)
         elif args.command == "trials":
             from sparkd.cli.trials import write_report
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from sparkd.cli.main import calibration_path
 from sparkd.control.report import report
@@ -14,11 +15,12 @@ from sparkd.remote.service import RemoteSide
 from sparkd.setup.config import ConfigError, Setup, load_setup
 from sparkd.setup.modes import Mode
 from sparkd.timing.clock import Clock, RealClock, SimClock
+from sparkd.trials.control_socket import default_path
 from sparkd.trials.trials_file import TrialsFile
 from sparkd.wiring.leaders import make_gloves, make_leaders
 from sparkd.wiring.remote import camera, remote_side, remote_sources
 from sparkd.wiring.robot import build_sim, build_ur, for_mode, open_ur_arms
-from sparkd.wiring.trials import attach_trials
+from sparkd.wiring.trials import attach_control_socket, attach_trials
 
 
 def _sources(
@@ -51,6 +53,11 @@ def _trials_file(args: argparse.Namespace) -> TrialsFile | None:
     return TrialsFile(args.trials)
 
 
+def _listening(path: Path) -> None:
+    print(f"sparkd: trials and recovery on this PC: sparkd trial … (socket {path})",
+          file=sys.stderr, flush=True)  # fmt: skip
+
+
 async def run_daemon(args: argparse.Namespace) -> dict:
     """`sparkd run`: until Ctrl-C, SIGTERM or `--duration`; the run report."""
     mode = Mode(args.mode)
@@ -66,6 +73,9 @@ async def run_daemon(args: argparse.Namespace) -> dict:
     else:
         daemon = build_ur(setup, clock, leaders, arms, gloves, jobs)
     trials = attach_trials(daemon, mode, file)
+    if args.control_socket != "off":
+        path = default_path() if args.control_socket is None else Path(args.control_socket)
+        attach_control_socket(daemon, trials, path, _listening)
     if remote is not None:
         try:
             video = camera(setup, daemon)

@@ -24,7 +24,6 @@ from drivers.wire.channel_events import (
     Recover,
     Status,
     TrialCommand,
-    TrialStatus,
 )
 from drivers.wire.channel_messages import (
     HapticsArm,
@@ -183,7 +182,8 @@ class RemoteSide:
             )
         delay_s = None if self.signalling.operator is None else self.leaders.delay_s
         delay_ms = None if delay_s is None else delay_s * 1e3
-        status = Status(arms=arms, trial=self._trial_status(), leader_delay_ms=delay_ms)
+        trial = None if self.trials is None else self.trials.status()
+        status = Status(arms=arms, trial=trial, leader_delay_ms=delay_ms)
         for session in list(self.signalling.sessions):
             if session not in self._greeted and session.channels["events"].readyState == "open":
                 hello = Hello(
@@ -194,13 +194,6 @@ class RemoteSide:
                 self._greeted.add(session)
             session.send_event(status)
         self._greeted &= self.signalling.sessions
-
-    def _trial_status(self) -> TrialStatus | None:
-        trial = None if self.trials is None else self.trials.current
-        if trial is None:
-            return None
-        return TrialStatus(id=trial.id, task=trial.task, time_s=trial.time_s(self.clock.now()),
-                           paused=trial.paused, estops=len(trial.estops))  # fmt: skip
 
     async def run(self) -> None:
         """Serve until cancelled (a daemon service). The event loop's default thread pool

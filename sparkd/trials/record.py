@@ -10,6 +10,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from drivers.wire.validation import first_error
+
 log = logging.getLogger(__name__)
 
 TRIALS_VERSION = 1
@@ -71,8 +73,6 @@ def load_trials(paths: Iterable[Path]) -> list[TrialRecord]:
                 try:
                     trials.append(TrialRecord.model_validate_json(line))
                 except ValidationError as e:
-                    first = e.errors()[0]
-                    where = ".".join(str(p) for p in first["loc"]) or "line"
-                    log.warning("%s:%d: not a trial (%s: %s), skipped", path, number, where,
-                                first["msg"])  # fmt: skip
+                    why = first_error(e, "line")
+                    log.warning("%s:%d: not a trial (%s), skipped", path, number, why)
     return trials

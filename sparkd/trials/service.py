@@ -13,6 +13,7 @@ import re
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
+from drivers.wire.channel_events import TrialStatus
 from sparkd.control.arm_control import ArmControl
 from sparkd.timing.clock import Clock
 from sparkd.trials.record import EStopCause, Outcome, TrialRecord
@@ -76,6 +77,14 @@ class Trials:
         if self.file is not None:
             self._write(self.file.append, record)
         return record
+
+    def status(self) -> TrialStatus | None:
+        """The trial in progress as peers and the command line see it; None if none."""
+        trial = self.current
+        if trial is None:
+            return None
+        return TrialStatus(id=trial.id, task=trial.task, time_s=trial.time_s(self.clock.now()),
+                           paused=trial.paused, estops=len(trial.estops))  # fmt: skip
 
     def estop(self, cause: EStopCause) -> None:
         """A person's e-stop: every engaged arm stops, and the timer waits for them."""

@@ -1,0 +1,153 @@
+"""The robot PC's own control of a running daemon: trials and recovery over a Unix socket that
+only the daemon's user may open (`sparkd trial …` is its client).
+
+One JSON line in, one JSON line out: a request is the events channel's `trial` or `recover`
+event (docs/protocol.md, "Events"), or `{"type": "status"}`; the answer is `{"ok": true, …}` or
+`{"ok": false, "error": "…"}`. The rules: docs/trials.md, "On the robot PC".
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+from drivers.wire.channel_events import Recover, TrialCommand
+from drivers.wire.validation import first_error
+from sparkd.control.daemon import Daemon
+from sparkd.setup.config import ConfigError
+from sparkd.trials.service import TrialError, Trials
+
+LINE_LIMIT = 4096
+"""The longest request line [bytes]; a longer one is refused and the connection closed."""
+
+
+class StatusRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    type: Literal["status"] = "status"
+
+
+Request = Annotated[TrialCommand | Recover | StatusRequest, Field(discriminator="type")]
+_REQUEST: TypeAdapter[Request] = TypeAdapter(Request)
+
+
+def default_path() -> Path:
+    """Where the daemon listens unless told: systemd's runtime directory for the service, else
+    the user's runtime directory, else one under /tmp named for the user."""
+    places = (("RUNTIME_DIRECTORY", "control.sock"), ("XDG_RUNTIME_DIR", "sparkd.sock"))
+    for variable, name in places:
+        folder = os.environ.get(variable)
+        if folder:
+            return Path(folder.split(":")[0]) / name
+    return Path(f"/tmp/sparkd-{os.getuid()}.sock")
+
+
+class ControlSocket:
+    """Answers requests on `path` for `trials` and `daemon`; `run()` is its daemon service,
+    which calls `on_listening` once it listens."""
+
+    def __init__(
+        self,
+        path: Path,
+        trials: Trials,
+        daemon: Daemon,
+        on_listening: Callable[[Path], None] = lambda _: None,
+    ) -> None:
+        self.path, self.trials, self.daemon = path, trials, daemon
+        self.on_listening = on_listening
+        self.listening = asyncio.Event()
+
+    async def run(self) -> None:
+        """Serve until cancelled; a socket another daemon still answers on is a setting error,
+        a stale one (its daemon died) is replaced."""
+        if await _answers(self.path):
+            raise ConfigError(f"--control-socket {self.path}: another daemon listens there "
+                              "(give this one another path, or off)")  # fmt: skip
+        self.path.unlink(missing_ok=True)
+        old = os.umask(0o177)  # the socket is born 0600: no moment another user may connect
+        try:
+            server = await asyncio.start_unix_server(self._serve, self.path, limit=LINE_LIMIT)
+        except OSError as e:
+            raise ConfigError(f"--control-socket {self.path}: {e.strerror}") from None
+        finally:
+            os.umask(old)
+        self.listening.set()
+        self.on_listening(self.path)
+        try:
+            async with server:
+                await server.serve_forever()
+        finally:
+            self.path.unlink(missing_ok=True)
+
+    async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            while line := await reader.readline():
+                writer.write((json.dumps(self.answer(line)) + "\n").encode())
+                await writer.drain()
+        except (ValueError, ConnectionError):  # a line over the limit, or the client left
+            pass
+        finally:
+            writer.close()
+
+    def answer(self, line: bytes) -> dict[str, object]:
+        """The answer to one request line."""
+        try:
+            request = _REQUEST.validate_json(line)
+        except ValidationError as e:
+            return {"ok": False, "error": f"bad request: {first_error(e, 'request')}"}
+        try:
+            if isinstance(request, TrialCommand) and request.action == "start":
+                trial = self.trials.start(request.task or "", request.operator)
+                return {"ok": True, "trial": trial.id}
+            if isinstance(request, TrialCommand):
+                return {"ok": True, "record": self.trials.finish(request.action).model_dump()}
+            if isinstance(request, Recover):
+                arms = self.daemon.recover_protective_stops()
+                if not arms:
+                    raise TrialError("no arm is in a protective stop")
+                return {"ok": True, "recovering": arms}
+        except TrialError as e:
+            return {"ok": False, "error": str(e)}
+        return {"ok": True, "status": self.status()}
+
+    def status(self) -> dict[str, object]:
+        """Each arm's guard mode, and the trial in progress."""
+        arms = {name: c.snapshot.mode.value for name, c in self.daemon.controls.items()}
+        trial = self.trials.status()
+        return {"arms": arms, "trial": None if trial is None else trial.model_dump()}
+
+
+async def _answers(path: Path) -> bool:
+    if not path.exists():
+        return False
+    try:
+        _, writer = await asyncio.open_unix_connection(path)
+    except OSError:
+        return False
+    writer.close()
+    with contextlib.suppress(OSError):
+        await writer.wait_closed()
+    return True
+
+
+async def ask(path: Path, request: dict[str, object]) -> dict[str, object]:
+    """`sparkd trial`'s side: one request to the daemon at `path`, its answer."""
+    try:
+        reader, writer = await asyncio.open_unix_connection(path)
+    except OSError as e:
+        raise ConfigError(f"no daemon at {path} ({e.strerror}): is sparkd running?") from None
+    try:
+        writer.write((json.dumps(request) + "\n").encode())
+        await writer.drain()
+        line = await reader.readline()
+    finally:
+        writer.close()
+    if not line:
+        raise ConfigError(f"the daemon at {path} closed the connection without an answer")
+    return json.loads(line)
