@@ -189,6 +189,45 @@ async def test_an_operators_virtual_leader_moves_the_arm(setup: Setup, tmp_path:
 
 
 @pytest.mark.browser
+async def test_the_operator_runs_a_trial_from_the_page_and_a_viewer_only_watches_it(
+    setup: Setup,
+) -> None:
+    async with viewer_daemon(setup) as (_, remote):
+        trials = remote.trials
+        assert trials is not None
+        async with viewer_page(remote.signalling, Role.OPERATOR) as (browser, page):
+            assert not await page.evaluate("document.getElementById('trial').hidden")
+            await page.evaluate("""(() => {
+                document.getElementById('trial-task-input').value = 'chess';
+                document.getElementById('trial-operator').value = 'ada';
+                document.getElementById('trial-start').click();
+            })()""")
+            await until(lambda: trials.current is not None, 5.0, "the trial started")
+            assert (trials.current.task, trials.current.operator) == ("chess", "ada")  # type: ignore[union-attr]
+            await page.until("document.getElementById('trial-state').dataset.state "
+                             "=== 'running'", 5.0, "the page shows it running")  # fmt: skip
+            # Nothing is in a protective stop: the robot says so, and the page shows it.
+            await page.evaluate("document.getElementById('recover').click()")
+            await page.until("document.getElementById('message').textContent.includes("
+                             "'no arm is in a protective stop')", 5.0, "the answer")  # fmt: skip
+            watcher = await browser.open(remote.signalling.page_url(Role.VIEWER))
+            await watcher.until("window.sparkViewer?.hello", 10.0, "the viewer's hello")
+            await watcher.until("document.getElementById('trial-task').textContent "
+                                "=== 'chess'", 5.0, "the viewer sees the trial")  # fmt: skip
+            assert await watcher.evaluate("document.getElementById('trial-form').hidden")
+            # A viewer's keys send nothing (the page has no trial of its own to run).
+            await watcher.send("Input.dispatchKeyEvent", type="keyDown", key="s", text="s")
+            # The operator's key ends it.
+            await page.send("Input.dispatchKeyEvent", type="keyDown", key="s", text="s")
+            await until(lambda: trials.finished, 5.0, "the trial ended")
+            assert trials.finished[0].outcome == "success"
+            await page.until("document.getElementById('trial-state').dataset.state "
+                             "=== 'none'", 5.0, "the page shows no trial")  # fmt: skip
+            viewers = [x for x in remote.signalling.sessions if x.role is Role.VIEWER]
+            assert viewers and all(x.refused_control == 0 for x in viewers)
+
+
+@pytest.mark.browser
 async def test_the_page_reconnects_by_itself_with_its_pedals_up(setup: Setup) -> None:
     async with viewer_daemon(setup) as (daemon, remote):
         left = daemon.controls["left"]

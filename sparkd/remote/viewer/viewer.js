@@ -301,6 +301,8 @@ class Viewer {
     $("leader-arms").replaceChildren();
     $("leader").hidden = true;
     $("estop").hidden = true;
+    $("trial").hidden = true;
+    this.showTrial(null);
   }
 
   async loadConfig() {
@@ -486,6 +488,7 @@ class Viewer {
 
   onStatus(status) {
     this.status = status;
+    this.showTrial(status.trial ?? null);
     // The virtual leader starts where each arm is (the arm may have moved since its start
     // pose, and the pedal engages only near it), once per session, before the sliders move.
     for (const [name, arm] of Object.entries(this.leaderArms)) {
@@ -502,6 +505,8 @@ class Viewer {
     this.cards = Object.fromEntries(hello.arms.map((name) => [name, new ArmCard(arms, name)]));
     const operator = hello.role === "operator";
     $("estop").hidden = !this.canStop();
+    $("trial").hidden = false; // everyone sees the trial; only the operator runs it
+    $("trial-form").hidden = !operator;
     if (hello.virtual_leader && operator) this.offerLeader(hello.arms);
   }
 
@@ -517,6 +522,40 @@ class Viewer {
     parent.replaceChildren();
     this.leaderArms = Object.fromEntries(arms.map((a) => [a.name, new LeaderArm(parent, a)]));
     $("leader").hidden = false;
+  }
+
+  /** The trial in progress (the robot's `status.trial`), or none. */
+  showTrial(trial) {
+    const state = trial === null ? "none" : trial.paused ? "paused" : "running";
+    $("trial-state").dataset.state = state;
+    $("trial-state").textContent = trial === null ? "no trial"
+      : trial.paused ? "paused (e-stop)" : "running";
+    $("trial-task").textContent = trial?.task ?? "";
+    $("trial-time").textContent = trial === null ? "–" : `${trial.time_s.toFixed(1)} s`;
+    $("trial-estops").textContent = trial === null ? "" : `e-stops ${trial.estops}`;
+  }
+
+  /** Start a trial of the task typed in, or end the one running (`success`, `fail`,
+   * `abort`): the operator's only; the robot answers what it cannot do with an error. */
+  trial(action) {
+    if (this.hello?.role !== "operator") return;
+    const fields = { action };
+    if (action === "start") {
+      const task = $("trial-task-input");
+      if (!task.reportValidity()) return;
+      fields.task = task.value;
+      fields.operator = $("trial-operator").value;
+    }
+    this.setMessage(this.send(event("trial", fields)) ? `trial ${action} sent`
+      : `trial ${action} NOT sent: the link is down`);
+  }
+
+  /** Recover every arm in a protective stop (then a pedal press engages it). */
+  recover() {
+    if (this.hello?.role !== "operator") return;
+    this.setMessage(this.send(event("recover"))
+      ? "recover sent: release and press a pedal to engage again"
+      : "recover NOT sent: the link is down");
   }
 
   setMessage(text) {
@@ -628,6 +667,9 @@ class Viewer {
   }
 }
 
+/** The operator's keys for the trial panel (besides Esc, the e-stop). */
+const TRIAL_KEYS = { t: "start", s: "success", f: "fail", a: "abort", r: "recover" };
+
 /** This page's clock [µs]: `performance.now()`, monotonic like the robot's. */
 const nowUs = () => performance.now() * 1000;
 
@@ -659,8 +701,21 @@ function start() {
     connect();
   });
   $("estop").addEventListener("click", () => viewer.estop());
+  $("trial-form").addEventListener("submit", (e) => {
+    e.preventDefault();
+    viewer.trial("start");
+  });
+  for (const action of ["success", "fail", "abort"]) {
+    $(`trial-${action}`).addEventListener("click", () => viewer.trial(action));
+  }
+  $("recover").addEventListener("click", () => viewer.recover());
   document.addEventListener("keydown", (e) => {
     if (e.key === "Escape" && viewer.canStop()) viewer.estop();
+    // Letters act only outside the page's fields, so typing a task name never ends a trial.
+    if (e.target instanceof HTMLInputElement || e.target instanceof HTMLSelectElement) return;
+    const keyed = TRIAL_KEYS[e.key.toLowerCase()];
+    if (keyed === "recover") viewer.recover();
+    else if (keyed) viewer.trial(keyed);
   });
   window.addEventListener("pagehide", () => viewer.close());
   // Watching needs no choice: connect as soon as the page knows the robot's arms.
