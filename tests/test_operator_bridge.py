@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
+import pty
+import termios
 
 from controllers.guard import ArmMode
 from drivers.base import LeaderArm, LeaderSample
 from sim.udp_relay import Direction
 from sparkd.remote.operator_bridge import LinkState, OperatorBridge
+from sparkd.remote.operator_keys import OperatorKeys
 from sparkd.setup.config import Setup
 from sparkd.wiring.leaders import make_leaders
 from tests.support.gloves import RecordingGlove
@@ -138,6 +142,38 @@ async def test_an_arm_whose_leader_went_quiet_is_stopped_not_kept_fresh(setup: S
             assert "leader stale" in daemon.controls["right"].telemetry.last.reason  # type: ignore[union-attr]
             assert left.mode in following  # the other arm goes on
         finally:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+
+async def test_the_operators_keys_on_a_terminal_run_a_trial_on_the_robot(setup: Setup) -> None:
+    async with remote_daemon(setup) as (daemon, remote):
+        clock = daemon.clock
+        leaders, _ = make_leaders("scripted:demo", setup, clock)
+        bridge = OperatorBridge(remote.signalling.url, token(remote), leaders, {}, clock)
+        keys = OperatorKeys(bridge, "chess", "ada")
+        keys.press("t")
+        assert keys.said == "start NOT sent: the link is down"
+        task = asyncio.create_task(bridge.run())
+        terminal, tty_fd = pty.openpty()  # the operator's terminal: a real pty
+        try:
+            await until(lambda: bridge.state is LinkState.UP, 5.0, "the link is up")
+            with keys.reading(tty_fd):
+                assert not termios.tcgetattr(tty_fd)[3] & termios.ICANON  # keys without Enter
+                os.write(terminal, b"t")
+                await until(lambda: remote.trials.current is not None, 2.0, "started")  # type: ignore[union-attr]
+                await until(lambda: bridge.trial is not None, 2.0, "the status shows it")
+                assert "trial chess" in bridge.status_text() and keys.said == "start sent"
+                os.write(terminal, b"r")  # nothing to recover: the robot says so
+                await until(lambda: "no arm" in bridge.robot_said, 2.0, "the robot's answer")
+                os.write(terminal, b"xS")  # an unbound key does nothing; S is s
+                await until(lambda: remote.trials.finished, 2.0, "the trial ended")  # type: ignore[union-attr]
+            assert termios.tcgetattr(tty_fd)[3] & termios.ICANON  # the terminal as it was
+            assert remote.trials.finished[0].outcome == "success"  # type: ignore[union-attr]
+        finally:
+            os.close(terminal)
+            os.close(tty_fd)
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task

@@ -68,6 +68,8 @@ def _parser() -> argparse.ArgumentParser:
     op.add_argument("--calibration", type=Path, default=None, help="leader calibration")
     op.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     op.add_argument("--status", action="store_true", help="print the link's live status line")
+    op.add_argument("--task", default=None, help="the task key t starts a trial of")
+    op.add_argument("--name", default="", help="the operator's name, for the trials")
     check = sub.add_parser("check", help="validate a setup file")
     check.add_argument("config", type=Path)
     cal = sub.add_parser("calibrate", help="calibrate the SPARK leader arms (guided)")

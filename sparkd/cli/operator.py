@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import sys
 from asyncio import FIRST_COMPLETED
 
@@ -12,6 +13,7 @@ from sparkd.control.daemon import ServiceFailed
 from sparkd.control.signals import stop_on_signals
 from sparkd.control.status import write_line
 from sparkd.remote.operator_bridge import OperatorBridge
+from sparkd.remote.operator_keys import OperatorKeys
 from sparkd.remote.signalling import read_token
 from sparkd.setup.config import load_setup
 from sparkd.timing.clock import RealClock
@@ -28,13 +30,20 @@ async def run_operator(args: argparse.Namespace) -> None:
     bridge = OperatorBridge(
         args.robot, read_token(args.token_file), leaders, gloves, clock, params=setup.remote
     )
+    keys = OperatorKeys(bridge, args.task, args.name)
     jobs = [*services, *glove_services, bridge.run]
     if args.status:
-        jobs.append(Loop("status", 0.5, lambda _: write_line(sys.stderr, bridge.status_text()),
-                         clock).run)  # fmt: skip
+
+        def status(_: float) -> None:
+            write_line(sys.stderr, f"{bridge.status_text()} · {keys.said}")
+
+        jobs.append(Loop("status", 0.5, status, clock).run)
     tasks = [asyncio.create_task(s()) for s in jobs]
     stop = asyncio.create_task(stop_on_signals().wait())
-    await asyncio.wait([stop, *tasks], timeout=args.duration, return_when=FIRST_COMPLETED)
+    # On a terminal the operator's keys run trials and recovery (docs/trials.md).
+    keyboard = keys.reading(sys.stdin.fileno()) if sys.stdin.isatty() else contextlib.nullcontext()
+    with keyboard:
+        await asyncio.wait([stop, *tasks], timeout=args.duration, return_when=FIRST_COMPLETED)
     for task in (stop, *tasks):
         task.cancel()
     await asyncio.gather(stop, *tasks, return_exceptions=True)

@@ -16,10 +16,19 @@ from urllib.parse import urlsplit
 
 import aiohttp
 import numpy as np
+from aiortc import RTCDataChannel
 from aiortc.exceptions import InvalidStateError
 
 from drivers.base import Glove, LeaderArm
-from drivers.wire.channel_events import Heartbeat, Status, decode_event, encode_event
+from drivers.wire.channel_events import (
+    Error,
+    Event,
+    Heartbeat,
+    Status,
+    TrialStatus,
+    decode_event,
+    encode_event,
+)
 from drivers.wire.channel_messages import (
     LeaderArmSample,
     LeaderMessage,
@@ -95,6 +104,12 @@ class OperatorBridge:
         self.leader_delay_ms: float | None = None
         """How late the robot says our newest sample arrived, over the fastest [ms]."""
         self.arm_modes: dict[str, str] = {}
+        self.trial: TrialStatus | None = None
+        """The robot's trial in progress, from its status."""
+        self.robot_said = ""
+        """The robot's last error event (a refused trial request, say)."""
+        self._events: RTCDataChannel | None = None
+        """The events channel of the session that is up, if any."""
         self._seq = 0
         self._sent_at: dict[str, float] = {}
         """Each arm's newest sample sent (its `host_time_s`)."""
@@ -130,6 +145,7 @@ class OperatorBridge:
         gate = SequenceGate()
         channels["haptics"].on("message", lambda data: self._haptics(data, gate))
         channels["events"].on("message", self._event)
+        self._events = channels["events"]
         try:
             tls = self._tls if self.url.startswith("https:") else None
             await negotiate(pc, self.url, "operator", self.token, tls)
@@ -139,6 +155,7 @@ class OperatorBridge:
             log.info("robot link up (%s)", self.url)
             await self._stream(channels)
         finally:
+            self._events = None
             await pc.close()
 
     async def _stream(self, channels: dict) -> None:
@@ -226,6 +243,19 @@ class OperatorBridge:
         elif isinstance(event, Status):
             self.arm_modes = {name: arm.mode for name, arm in event.arms.items()}
             self.leader_delay_ms = event.leader_delay_ms
+            self.trial = event.trial
+        elif isinstance(event, Error):
+            self.robot_said = event.text
+            log.warning("the robot: %s", event.text)
+
+    def send_event(self, event: Event) -> bool:
+        """`event` to the robot (a trial request, a recover, an e-stop); False while the link
+        is down."""
+        channel = self._events
+        if channel is None or channel.readyState != "open":
+            return False
+        channel.send(encode_event(event))
+        return True
 
     def status_text(self) -> str:
         """One line for the operator's terminal: the link, its latencies and the arms."""
@@ -234,10 +264,15 @@ class OperatorBridge:
             return "–" if value is None else f"{value * scale:.1f} ms"
 
         arms = " · ".join(f"{name} {mode}" for name, mode in self.arm_modes.items())
+        trial = "no trial"
+        if self.trial is not None:
+            t = self.trial
+            trial = (f"trial {t.task} {t.time_s:.1f} s{' paused' if t.paused else ''}, "
+                     f"e-stops {t.estops}")  # fmt: skip
         return (
             f"link {self.state.value} · rtt {ms(self.rtt_s)} · haptics age "
             f"{ms(self.haptics_age_s)} · leader delay {ms(self.leader_delay_ms, 1.0)} · "
-            f"{arms or 'no status'} · sent {self.sent} (skipped {self.skipped}) · "
+            f"{arms or 'no status'} · {trial} · sent {self.sent} (skipped {self.skipped}) · "
             f"connects {self.connects}"
         )
 
