@@ -54,6 +54,9 @@ class GuardParams(BaseModel):
     so that a stop from the top speed is over within π s."""
     align_speed_rad_s: Annotated[float, positive(1.0, "rad/s")] = 0.3
     """Speed cap of the soft start, until the arm has reached the leader [rad/s]."""
+    home_speed_rad_s: Annotated[float, positive(1.0, "rad/s")] = 0.3
+    """The fastest joint's speed on the way `home` [rad/s] (hold-to-run, below the align
+    speed's ceiling)."""
     align_tolerance_rad: Annotated[float, positive(0.2, "rad")] = 0.05
     """Every joint this close to the leader ends the soft start [rad]."""
     engage_max_gap_rad: Gaps = [0.8, 0.8, 0.8, 1.2, 1.2, 1.5]
@@ -117,6 +120,8 @@ class GuardInput:
     program_running: bool = True
     """The arm's controller runs the program that executes speed commands; a program that
     stopped (watchdog, pendant, lost link) makes the arm wait for a new pedal press."""
+    speed_cap_rad_s: float | None = None
+    """A tighter cap on every joint's speed while following this tick [rad/s] (`home`)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -220,6 +225,8 @@ class ArmGuard:
             reason = f"leader late by {inp.leader_age_s:.3f} s"
             return self._decelerate(self.mode, reason, share * self.params.stop_decel_rad_s2)
         cap = self.align_cap if self.mode is ArmMode.ALIGNING else self.speed_limit
+        if inp.speed_cap_rad_s is not None:
+            cap = np.minimum(cap, inp.speed_cap_rad_s)
         return self._follow(inp, cap, float(gap.max()))
 
     def _fault(self, now_s: float, inp: GuardInput) -> str:

@@ -23,6 +23,12 @@ class ArmMount(BaseModel):
     """Rotation of the base about the world z axis [rad]."""
     start_q_rad: Vec6
     """Joint angles the arm starts at [rad]."""
+    home_q_rad: Vec6 | None = None
+    """Joint angles `home` returns the arm to [rad]; None: `start_q_rad`."""
+
+    @property
+    def home_q(self) -> tuple[float, ...]:
+        return tuple(self.start_q_rad if self.home_q_rad is None else self.home_q_rad)
 
 
 class Table(BaseModel):

@@ -56,6 +56,8 @@ async def test_the_socket_starts_and_ends_trials_and_recovers_a_stopped_arm(
     assert (await ask(path, {"type": "recover"})) == {"ok": True, "recovering": ["left"]}
     await clock.run_until(clock.now() + 0.1)
     assert left.arm.state().safety_mode is SafetyMode.NORMAL
+    homing = await ask(path, {"type": "home"})
+    assert homing == {"ok": True, "homing": ["left", "right"]}
     done = await ask(path, {"type": "trial", "action": "fail"})
     assert done["ok"] and done["record"]["outcome"] == "fail"  # type: ignore[index]
     # A second daemon on the same socket is refused; the first's socket stays.

@@ -19,6 +19,7 @@ from drivers.wire.channel_events import (
     Error,
     EStop,
     Hello,
+    Home,
     Recover,
     Status,
     TrialCommand,
@@ -237,11 +238,19 @@ async def test_only_the_operator_recovers_a_protective_stop_from_afar(setup: Set
         control.arm.protective_stop()  # what a client's triggerProtectiveStop does
         await until(lambda: control.snapshot.protective_stop, 1.0, "the guard saw the stop")
         vchannels["events"].send(encode_event(Recover()))
+        vchannels["events"].send(encode_event(Home()))
         session = next(s for s in remote.signalling.sessions if s.role is Role.VIEWER)
-        await until(lambda: session.refused_control == 1, 1.0, "the viewer's recover refused")
+        await until(lambda: session.refused_control == 2, 1.0, "the viewer's requests refused")
         assert control.arm.state().safety_mode is SafetyMode.PROTECTIVE_STOP
+        daemon.controls["right"].arm.protective_stop()
+        await until(lambda: daemon.controls["right"].snapshot.protective_stop, 1.0, "stopped")
+        channels["events"].send(encode_event(Home()))  # no arm may go home from a stop
+        await until(lambda: any(isinstance(e, Error) for e in events), 1.0, "an error")
+        assert "home: no arm can go home" in next(e.text for e in events if isinstance(e, Error))
+        events.clear()
         channels["events"].send(encode_event(Recover()))
         await until(lambda: not control.snapshot.protective_stop, 1.0, "recovered")
+        await until(lambda: not daemon.controls["right"].snapshot.protective_stop, 1.0, "both")
         assert control.arm.state().safety_mode is SafetyMode.NORMAL
         assert control.snapshot.mode is ArmMode.IDLE  # it moves only after a new pedal press
         channels["events"].send(encode_event(Recover()))  # nothing left to recover

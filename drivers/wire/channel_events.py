@@ -1,6 +1,6 @@
 """The `events` data channel: reliable, ordered JSON, one object per message, versioned.
 
-Peer → robot `heartbeat`, `estop` and (the operator's) `trial` and `recover`; robot → peer
+Peer → robot `heartbeat`, `estop` and (the operator's) `trial`, `recover` and `home`; robot → peer
 `hello`, `status` (2 Hz, with the trial in progress), `heartbeat` (the answer, with `echo_us`)
 and `error`.
 Anything else, or a malformed object, raises `MessageError` (from
@@ -40,6 +40,12 @@ class Recover(_Event):
     """Recover every arm in a protective stop, as SIGUSR1 does on the robot PC."""
 
     type: Literal["recover"] = "recover"
+
+
+class Home(_Event):
+    """Every arm not in a protective stop returns to its home pose, while its pedal is held."""
+
+    type: Literal["home"] = "home"
 
 
 class TrialCommand(_Event):
@@ -98,7 +104,7 @@ class Error(_Event):
 
 
 Event = Annotated[
-    Heartbeat | EStop | Recover | TrialCommand | Hello | Status | Error,
+    Heartbeat | EStop | Recover | Home | TrialCommand | Hello | Status | Error,
     Field(discriminator="type"),
 ]
 _EVENT: TypeAdapter[Event] = TypeAdapter(Event)

@@ -86,7 +86,9 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--inputs", type=int, default=10**6, help="fuzz: generated inputs")
     bench.add_argument("--out", type=Path, default=Path("bench"), help="folder of the results")
     trial = sub.add_parser("trial", help="trials and recovery of the daemon on this PC")
-    trial.add_argument("action", choices=["start", "success", "fail", "abort", "recover", "status"])
+    trial.add_argument(
+        "action", choices=["start", "success", "fail", "abort", "recover", "home", "status"]
+    )
     trial.add_argument("task", nargs="?", default=None, help="start: the task")
     trial.add_argument("--operator", default="", help="start: who operates")
     trial.add_argument("--control-socket", type=Path, default=None, help=SOCKET_HELP)

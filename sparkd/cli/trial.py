@@ -1,4 +1,4 @@
-"""`sparkd trial start TASK | success | fail | abort | recover | status`: the daemon on this PC
+"""`sparkd trial start TASK | success | fail | abort | recover | home | status`: the daemon here
 asked over its control socket; the answer printed, exit 0 if it did it, 1 if it refused."""
 
 from __future__ import annotations
@@ -15,10 +15,8 @@ from sparkd.trials.control_socket import ask, default_path
 def run_trial(args: argparse.Namespace) -> int:
     if args.action == "start" and not args.task:
         raise ConfigError("sparkd trial start needs the task: sparkd trial start TASK")
-    if args.action == "recover":
-        request: dict[str, object] = {"type": "recover"}
-    elif args.action == "status":
-        request = {"type": "status"}
+    if args.action in ("recover", "home", "status"):
+        request: dict[str, object] = {"type": args.action}
     else:
         request = {"type": "trial", "action": args.action}
         if args.action == "start":

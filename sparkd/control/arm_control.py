@@ -19,8 +19,10 @@ from controllers.guard import ArmGuard, ArmMode, GuardInput, GuardOutput
 from controllers.leader_check import LeaderRange, sample_fault
 from drivers.base import Arm, ArmState, Gripper, LeaderArm, LeaderSample, SafetyMode
 from sparkd.control.followers import FollowInput
+from sparkd.control.homing import HomingLeader
 from sparkd.control.snapshot import ArmSnapshot
 from sparkd.control.telemetry import ArmTelemetry
+from sparkd.timing.clock import Clock
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +77,8 @@ class ArmControl:
         self._good: LeaderSample | None = None
         self._bad: LeaderSample | None = None
         self._bad_logged_s = -math.inf
+        self._operator: LeaderArm | None = None
+        """The operator's leader while `home` stands in for it."""
         state = arm.state()
         self.snapshot = ArmSnapshot(
             mode=guard.mode, reason="", protective_stops=0, q_rad=state.q,
@@ -133,6 +137,9 @@ class ArmControl:
                 qd_request=qd_request,
                 enabled=enabled,
                 program_running=state.program_running,
+                speed_cap_rad_s=(
+                    self.leader.speed_rad_s if isinstance(self.leader, HomingLeader) else None
+                ),
             ),
         )
         if out.mode is ArmMode.ALIGNING and was is not ArmMode.ALIGNING:
@@ -145,12 +152,39 @@ class ArmControl:
                 p = self.gripper_map.params
                 self.gripper.command(width, p.speed, p.force)
         self.telemetry.record(state, sent_age_s, out)
+        if (
+            isinstance(self.leader, HomingLeader)
+            and self.leader.arrived
+            and not (sample is not None and sample.pedal)
+        ):
+            self._end_homing()
         self.snapshot = ArmSnapshot(
             mode=out.mode, reason=out.reason, protective_stops=self.guard.protective_stops,
             q_rad=state.q, tcp_pose=state.tcp_pose, wrench=state.wrench,
             blend_ratio=blend_ratio, leader_bad_samples=self.bad_samples,
+            homing=isinstance(self.leader, HomingLeader),
         )  # fmt: skip
         return out
+
+    def home(self, home_q: np.ndarray, speed_rad_s: float, clock: Clock) -> bool:
+        """Take the way from where the arm is to `home_q` as the leader, hold-to-run: the
+        operator's pedal (released, then pressed) engages it, and it moves only while the
+        pedal is held; the operator's leader takes over again once the arm is home and the
+        pedal is up. False if the arm is homing already."""
+        if isinstance(self.leader, HomingLeader):
+            return False
+        self._operator = self.leader
+        self.leader = HomingLeader(self.leader, self.arm.state().q, home_q, speed_rad_s, clock,
+                                   lambda: self.guard.mode is ArmMode.ENGAGED)  # fmt: skip
+        self._good = self._bad = None
+        log.warning("%s: homing: hold the pedal to move home", self.name)
+        return True
+
+    def _end_homing(self) -> None:
+        if self._operator is not None:
+            self.leader, self._operator = self._operator, None
+            self._good = self._bad = None
+            log.warning("%s: home; the leader drives again once the pedal is pressed", self.name)
 
     def halt(self, decel_rad_s2: float) -> None:
         """Command the arm to rest at `decel_rad_s2` by its own ramp, past the guard: the last

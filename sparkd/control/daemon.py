@@ -156,6 +156,15 @@ class Daemon:
         """Unlock `arm`'s protective stop; it moves again only after a new pedal press."""
         return asyncio.create_task(self.controls[arm].arm.recover(), name=f"recover-{arm}")
 
+    def home(self) -> list[str]:
+        """Every arm not in a protective stop takes the way home as its leader (hold-to-run:
+        see `ArmControl.home`); the arms that started homing."""
+        homes = {m.name: np.array(m.home_q) for m in self.setup.scene.arms}
+        speed = self.setup.guard.home_speed_rad_s
+        return [name for name, control in self.controls.items()
+                if not control.snapshot.protective_stop
+                and control.home(homes[name], speed, self.clock)]  # fmt: skip
+
     def recover_protective_stops(self) -> list[str]:
         """Recover every arm whose guard is in a protective stop, each moving again only after
         its pedal is released and pressed; the arms asked (the outcome is logged)."""

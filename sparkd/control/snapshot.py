@@ -31,6 +31,8 @@ class ArmSnapshot:
     """The force controller's M for this arm, None under the mirror follower."""
     leader_bad_samples: int
     """Leader samples dropped as implausible since the start."""
+    homing: bool = False
+    """The arm follows the way home (`home`), not the operator's leader."""
 
     @property
     def engaged(self) -> bool:

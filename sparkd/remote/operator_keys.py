@@ -10,11 +10,11 @@ import termios
 import tty
 from collections.abc import Iterator
 
-from drivers.wire.channel_events import EStop, Event, Recover, TrialCommand
+from drivers.wire.channel_events import EStop, Event, Home, Recover, TrialCommand
 from sparkd.remote.operator_bridge import OperatorBridge
 
-KEYS = {"t": "start", "s": "success", "f": "fail", "a": "abort", "r": "recover", "e": "estop",
-        " ": "estop"}  # fmt: skip
+KEYS = {"t": "start", "s": "success", "f": "fail", "a": "abort", "r": "recover", "h": "home",
+        "e": "estop", " ": "estop"}  # fmt: skip
 """Key → what it asks the robot."""
 
 
@@ -39,6 +39,8 @@ class OperatorKeys:
             event = TrialCommand(action="start", task=self.task, operator=self.operator)
         elif action == "recover":
             event = Recover()
+        elif action == "home":
+            event = Home()
         elif action == "estop":
             event = EStop()
         else:

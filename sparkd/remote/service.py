@@ -21,6 +21,7 @@ from drivers.wire.channel_events import (
     EStop,
     Event,
     Hello,
+    Home,
     Recover,
     Status,
     TrialCommand,
@@ -149,6 +150,9 @@ class RemoteSide:
             self._trial(session, event)
         elif isinstance(event, Recover) and self.daemon is not None:
             self._recover(session, self.daemon)
+        elif isinstance(event, Home) and self.daemon is not None and not self.daemon.home():
+            session.send_event(Error(text="home: no arm can go home (each is homing already "
+                                     "or in a protective stop)"))  # fmt: skip
 
     def _recover(self, session: PeerSession, daemon: Daemon) -> None:
         """The operator's `recover` (a viewer's never gets here), as SIGUSR1 on the robot PC."""

@@ -1,9 +1,10 @@
 """The robot PC's own control of a running daemon: trials and recovery over a Unix socket that
 only the daemon's user may open (`sparkd trial …` is its client).
 
-One JSON line in, one JSON line out: a request is the events channel's `trial` or `recover`
-event (docs/protocol.md, "Events"), or `{"type": "status"}`; the answer is `{"ok": true, …}` or
-`{"ok": false, "error": "…"}`. The rules: docs/trials.md, "On the robot PC".
+One JSON line in, one JSON line out: a request is the events channel's `trial`, `recover` or
+`home` event (docs/protocol.md, "Events"), or `{"type": "status"}`; the answer is
+`{"ok": true, …}` or `{"ok": false, "error": "…"}`. The rules: docs/trials.md, "On the robot
+PC".
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-from drivers.wire.channel_events import Recover, TrialCommand
+from drivers.wire.channel_events import Home, Recover, TrialCommand
 from drivers.wire.validation import first_error
 from sparkd.control.daemon import Daemon
 from sparkd.setup.config import ConfigError
@@ -33,7 +34,7 @@ class StatusRequest(BaseModel):
     type: Literal["status"] = "status"
 
 
-Request = Annotated[TrialCommand | Recover | StatusRequest, Field(discriminator="type")]
+Request = Annotated[TrialCommand | Recover | Home | StatusRequest, Field(discriminator="type")]
 _REQUEST: TypeAdapter[Request] = TypeAdapter(Request)
 
 
@@ -112,6 +113,11 @@ class ControlSocket:
                 if not arms:
                     raise TrialError("no arm is in a protective stop")
                 return {"ok": True, "recovering": arms}
+            if isinstance(request, Home):
+                arms = self.daemon.home()
+                if not arms:
+                    raise TrialError("no arm can go home")
+                return {"ok": True, "homing": arms}
         except TrialError as e:
             return {"ok": False, "error": str(e)}
         return {"ok": True, "status": self.status()}

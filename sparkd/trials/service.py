@@ -110,7 +110,7 @@ class Trials:
             if stopped:
                 trial.estop({name: force}, "protective_stop", now_s)
                 self._note(now_s)
-            trial.observe(name, snap.engaged, force, now_s)
+            trial.observe(name, snap.engaged and not snap.homing, force, now_s)
         if trial is not None and now_s - self._noted_s >= NOTE_EVERY_S:
             self._note(now_s)
 

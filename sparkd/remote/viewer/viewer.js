@@ -558,6 +558,14 @@ class Viewer {
       : "recover NOT sent: the link is down");
   }
 
+  /** Every arm home, hold-to-run: each moves only while its pedal is held. */
+  home() {
+    if (this.hello?.role !== "operator") return;
+    this.setMessage(this.send(event("home"))
+      ? "home sent: press and hold a pedal to move that arm home"
+      : "home NOT sent: the link is down");
+  }
+
   setMessage(text) {
     $("message").textContent = text;
   }
@@ -668,7 +676,7 @@ class Viewer {
 }
 
 /** The operator's keys for the trial panel (besides Esc, the e-stop). */
-const TRIAL_KEYS = { t: "start", s: "success", f: "fail", a: "abort", r: "recover" };
+const TRIAL_KEYS = { t: "start", s: "success", f: "fail", a: "abort", r: "recover", h: "home" };
 
 /** This page's clock [µs]: `performance.now()`, monotonic like the robot's. */
 const nowUs = () => performance.now() * 1000;
@@ -709,12 +717,14 @@ function start() {
     $(`trial-${action}`).addEventListener("click", () => viewer.trial(action));
   }
   $("recover").addEventListener("click", () => viewer.recover());
+  $("home").addEventListener("click", () => viewer.home());
   document.addEventListener("keydown", (e) => {
     if (e.key === "Escape" && viewer.canStop()) viewer.estop();
     // Letters act only outside the page's fields, so typing a task name never ends a trial.
     if (e.target instanceof HTMLInputElement || e.target instanceof HTMLSelectElement) return;
     const keyed = TRIAL_KEYS[e.key.toLowerCase()];
     if (keyed === "recover") viewer.recover();
+    else if (keyed === "home") viewer.home();
     else if (keyed) viewer.trial(keyed);
   });
   window.addEventListener("pagehide", () => viewer.close());
