@@ -1,4 +1,5 @@
-"""The bimanual bench as one MuJoCo model: floor, table, both arms with grippers, chess pieces."""
+"""The bimanual bench as one MuJoCo model: floor, table, both arms with grippers, the props (chess
+pieces, markers), the squares marked on the table and a box."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 
 from controllers.robot_model import RobotModel
 from sim.mjcf import arm_mjcf, fmt
-from sim.scene_spec import Prop, SceneSpec
+from sim.scene_spec import Container, Prop, SceneSpec
 
 WORLD_BIT = 1
 """contype bit of the floor, the table and the props; they collide with everything."""
@@ -36,8 +37,18 @@ _PIECES: dict[str, list[tuple[str, str, tuple[float, float, float], float]]] = {
         ("cylinder", "0.014 0.005", (0.0, 0.0, 0.07), 0.01),
         ("box", "0.003 0.003 0.006", (0.0, 0.0, 0.081), 0.005),
     ],
+    "marker": [
+        ("cylinder", "0.009 0.06", (0.0, 0.0, 0.06), 0.012),
+        ("cylinder", "0.006 0.008", (0.0, 0.0, 0.128), 0.003),
+    ],
 }
-"""Chess pieces of plausible size (pawn 5 cm, rook 6 cm, king 9 cm) and mass (24–55 g)."""
+"""Chess pieces of plausible size (pawn 5 cm, rook 6 cm, king 9 cm) and mass (24–55 g), and a
+marker pen (12 cm, 15 g)."""
+COLORS = {"natural": "0.93 0.9 0.82 1", "red": "0.8 0.15 0.12 1", "green": "0.15 0.6 0.2 1",
+          "blue": "0.15 0.3 0.8 1"}  # fmt: skip
+"""Each `Color`'s RGBA."""
+WALL_M = 0.006
+"""A container's wall and floor thickness [m]."""
 
 FRONT_CAMERA_POS_M = (0.0, -0.9, 1.6)
 """The "front" camera stands behind the arm bases, where the operator's head would be [m]."""
@@ -104,6 +115,14 @@ def scene_xml(robot: RobotModel, scene: SceneSpec) -> str:
     )
     for i, prop in enumerate(scene.props):
         _piece(world, prop_name(i, prop), prop, top, world_geom)
+    for i, square in enumerate(scene.squares):
+        # A thin slab just above the top, drawn only (contype 0): pieces stand on the table.
+        half = square.size_m / 2
+        ET.SubElement(world, "geom", name=f"square{i}", type="box", rgba=COLORS[square.color],
+                      size=fmt((half, half, 0.0005)), pos=fmt((*square.xy_m, top + 0.0005)),
+                      contype="0", conaffinity="0")  # fmt: skip
+    for i, box in enumerate(scene.containers):
+        _container(world, f"container{i}", box, top, world_geom)
 
     for mount in scene.arms:
         arm = arm_mjcf(
@@ -144,9 +163,26 @@ def _piece(world: ET.Element, name: str, prop: Prop, top_z_m: float, geom: dict[
             size=size,
             pos=fmt(pos),
             mass=fmt(mass),
-            rgba="0.93 0.9 0.82 1",
+            rgba=COLORS[prop.color],
             **geom,
         )
+
+
+def _container(world: ET.Element, name: str, box: Container, top_z_m: float,
+               geom: dict[str, str]) -> None:  # fmt: skip
+    """An open box fixed on the table: a floor and four walls."""
+    body = ET.SubElement(world, "body", name=name, pos=fmt((*box.xy_m, top_z_m)))
+    (lx, ly), h, w = box.inner_m, box.height_m, WALL_M
+    parts = {
+        "floor": ((lx / 2 + w, ly / 2 + w, w / 2), (0.0, 0.0, w / 2)),
+        "wall_x0": ((w / 2, ly / 2 + w, h / 2), (-(lx + w) / 2, 0.0, h / 2)),
+        "wall_x1": ((w / 2, ly / 2 + w, h / 2), ((lx + w) / 2, 0.0, h / 2)),
+        "wall_y0": ((lx / 2, w / 2, h / 2), (0.0, -(ly + w) / 2, h / 2)),
+        "wall_y1": ((lx / 2, w / 2, h / 2), (0.0, (ly + w) / 2, h / 2)),
+    }
+    for part, (size, pos) in parts.items():
+        ET.SubElement(body, "geom", name=f"{name}_{part}", type="box", size=fmt(size),
+                      pos=fmt(pos), rgba="0.35 0.35 0.4 1", **geom)  # fmt: skip
 
 
 def _look_at(pos: Sequence[float], target: Sequence[float]) -> np.ndarray:

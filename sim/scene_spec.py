@@ -14,12 +14,37 @@ class _Spec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class Prop(_Spec):
-    """A chess piece standing on the table."""
+Color = Literal["natural", "red", "green", "blue"]
 
-    kind: Literal["pawn", "rook", "king"]
+
+class Prop(_Spec):
+    """A chess piece or a marker pen standing on the table."""
+
+    kind: Literal["pawn", "rook", "king", "marker"]
     xy_m: Vec2
     """Where it stands on the table [m]."""
+    color: Color = "natural"
+
+
+class Square(_Spec):
+    """A coloured square marked on the table top (drawn only: nothing collides with it)."""
+
+    xy_m: Vec2
+    """Its centre on the table [m]."""
+    size_m: float = Field(default=0.07, gt=0, le=0.3)
+    """Its side [m]."""
+    color: Color
+
+
+class Container(_Spec):
+    """An open box standing on the table, fixed to it: the rigid stand-in of a pouch."""
+
+    xy_m: Vec2
+    """Its centre on the table [m]."""
+    inner_m: Vec2 = (0.16, 0.12)
+    """Inside length and width [m]."""
+    height_m: float = Field(default=0.06, gt=0, le=0.3)
+    """Height of its walls [m]."""
 
 
 class Servo(_Spec):
@@ -54,5 +79,7 @@ class SceneSpec(_Spec):
     arms: list[ArmMount] = Field(min_length=1, max_length=2)
     table: Table
     props: list[Prop] = []
+    squares: list[Square] = []
+    containers: list[Container] = []
     servo: Servo
     protective_stop: ProtectiveStopLimits = ProtectiveStopLimits()

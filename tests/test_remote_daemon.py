@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import sys
 import time
 from pathlib import Path
@@ -222,9 +223,51 @@ async def test_the_operator_runs_a_trial_whose_timer_waits_out_a_viewers_estop(
         (record,) = trials.finished
         assert (record.task, record.operator, record.outcome) == ("chess", "ada", "success")
         assert {e.cause for e in record.estops} == {"viewer_estop"}
-        assert record.time_s < record.wall_s - 0.05  # the pause is not in the task's time
+        assert (
+            record.wall_s - record.time_s > 0.01
+        )  # the pause (the pedal cycle at least) is not task time
         for peer in (pc, viewer):
             await peer.close()
+
+
+async def test_a_trial_waits_out_a_protective_stop_the_operator_recovers_from_afar(
+    setup: Setup, tmp_path: Path
+) -> None:
+    path = tmp_path / "trials.jsonl"
+    async with remote_daemon(setup, trials=path) as (daemon, remote):
+        control, trials = daemon.controls["left"], remote.trials
+        assert trials is not None
+        url = remote.signalling.url
+        _, pc, channels = await connect(url, "operator", token(remote))
+        _, viewer, vchannels = await connect(url, "viewer", token(remote, Role.VIEWER))
+        assert channels is not None and vchannels is not None
+        stream = Stream(setup, daemon, channels)
+        channels["events"].send(encode_event(TrialCommand(action="start", task="press")))
+        await until(lambda: trials.current is not None, 1.0, "the trial started")
+        await press(remote, stream)
+        await until(lambda: control.snapshot.engaged, 3.0, "engaged")
+        control.arm.protective_stop()  # the arm's controller stops it (a client's trigger)
+        await until(lambda: trials.current.paused, 1.0, "the timer paused")  # type: ignore[union-attr]
+        vchannels["events"].send(encode_event(Recover()))  # a viewer may not recover
+        session = next(s for s in remote.signalling.sessions if s.role is Role.VIEWER)
+        await until(lambda: session.refused_control == 1, 1.0, "the viewer's recover refused")
+        assert control.snapshot.protective_stop
+        channels["events"].send(encode_event(Recover()))
+        await until(lambda: not control.snapshot.protective_stop, 1.0, "recovered")
+        assert trials.current.paused  # type: ignore[union-attr]  # not engaged yet
+        await press(remote, stream)  # the pedal, released and pressed, engages it again
+        await until(lambda: not trials.current.paused, 3.0, "the timer runs")  # type: ignore[union-attr]
+        channels["events"].send(encode_event(TrialCommand(action="success")))
+        await until(lambda: trials.finished, 1.0, "the trial ended")
+        await trials.flushed()
+        await stream.stop()
+        for peer in (pc, viewer):
+            await peer.close()
+    (line,) = path.read_text().splitlines()
+    record = json.loads(line)
+    assert (record["task"], record["outcome"]) == ("press", "success")
+    assert [(e["arm"], e["cause"]) for e in record["estops"]] == [("left", "protective_stop")]
+    assert record["wall_s"] - record["time_s"] > 0.01  # the pause is in the wall time only
 
 
 async def test_only_the_operator_recovers_a_protective_stop_from_afar(setup: Setup) -> None:

@@ -59,6 +59,9 @@ def _parser() -> argparse.ArgumentParser:
         "--trials", type=Path, default=None, help="append each trial to this JSONL file"
     )
     run.add_argument("--control-socket", default=None, help=SOCKET_HELP + "; off: none")
+    run.add_argument("--task", default=None, help="sim: a task on the bench (chess, markers, "
+                     "handover, or a task file)")  # fmt: skip
+    run.add_argument("--task-seed", type=int, default=0, help="sim: the task's random start")
     op = sub.add_parser("operator", help="the operator's bridge: local leaders to a remote robot")
     op.add_argument("--robot", required=True, help="the robot's URL (http[s]://host:port)")
     op.add_argument("--token-file", type=Path, default=None, help="the operator token")

@@ -7,12 +7,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from sim.task_spec import task_scene
 from sparkd.cli.main import calibration_path
 from sparkd.control.report import report
 from sparkd.control.signals import recover_on_signal, stop_on_signals
 from sparkd.control.status import StatusLine
 from sparkd.remote.service import RemoteSide
-from sparkd.setup.config import ConfigError, Setup, load_setup
+from sparkd.setup.config import ConfigError, Setup, load_setup, load_task
 from sparkd.setup.modes import Mode
 from sparkd.timing.clock import Clock, RealClock, SimClock
 from sparkd.trials.control_socket import default_path
@@ -20,7 +21,7 @@ from sparkd.trials.trials_file import TrialsFile
 from sparkd.wiring.leaders import make_gloves, make_leaders
 from sparkd.wiring.remote import camera, remote_side, remote_sources
 from sparkd.wiring.robot import build_sim, build_ur, for_mode, open_ur_arms
-from sparkd.wiring.trials import attach_control_socket, attach_trials
+from sparkd.wiring.trials import attach_control_socket, attach_task, attach_trials
 
 
 def _sources(
@@ -62,6 +63,11 @@ async def run_daemon(args: argparse.Namespace) -> dict:
     """`sparkd run`: until Ctrl-C, SIGTERM or `--duration`; the run report."""
     mode = Mode(args.mode)
     setup = for_mode(load_setup(args.config), mode, args.follower)
+    task = None if args.task is None else load_task(args.task)
+    if task is not None and args.backend != "sim":
+        raise ConfigError(f"--task {args.task}: tasks are of the simulated bench (--backend sim)")
+    if task is not None:
+        setup = setup.model_copy(update={"scene": task_scene(setup.scene, task, args.task_seed)})
     clock: Clock = SimClock() if args.clock == "sim" else RealClock()
     file = _trials_file(args)
     # Leaders and the remote side first: their errors (a token file, a port) then come before
@@ -73,6 +79,8 @@ async def run_daemon(args: argparse.Namespace) -> dict:
     else:
         daemon = build_ur(setup, clock, leaders, arms, gloves, jobs)
     trials = attach_trials(daemon, mode, file)
+    if task is not None:
+        attach_task(daemon, trials, task)
     if args.control_socket != "off":
         path = default_path() if args.control_socket is None else Path(args.control_socket)
         attach_control_socket(daemon, trials, path, _listening)

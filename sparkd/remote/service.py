@@ -166,7 +166,7 @@ class RemoteSide:
             if self.trials is None:
                 raise TrialError("this robot runs no trials")
             if command.action == "start":
-                self.trials.start(command.task or "", command.operator)
+                self.trials.start(command.task, command.operator)
             else:
                 self.trials.finish(command.action)
         except TrialError as e:

@@ -19,6 +19,7 @@ from controllers.robot_model import RobotModel
 from drivers.scripted_leader import TrajectoryFile
 from drivers.ur.params import UrLinkParams
 from sim.scene_spec import SceneSpec
+from sim.task_spec import TaskSpec
 from sparkd.setup.remote_params import RemoteParams
 
 M = TypeVar("M", bound=BaseModel)
@@ -204,6 +205,19 @@ def load_trajectory(path: str | Path) -> TrajectoryFile:
     """A leader trajectory file (keyframes per arm)."""
     path = Path(path)
     return validate(TrajectoryFile, _read_toml(path), path)
+
+
+TASKS = CONFIGS / "tasks"
+"""The shipped tasks of the simulated bench, one TOML file each."""
+
+
+def load_task(name: str) -> TaskSpec:
+    """The task `name` (a shipped one, `configs/tasks/NAME.toml`) or the task file `name`."""
+    path = Path(name) if name.endswith(".toml") else TASKS / f"{name}.toml"
+    if not path.exists():
+        shipped = ", ".join(sorted(p.stem for p in TASKS.glob("*.toml")))
+        raise ConfigError(f"--task {name}: no such task (shipped: {shipped}; or a .toml file)")
+    return validate(TaskSpec, _read_toml(path), path)
 
 
 def load_calibration(path: str | Path) -> CalibrationFile:

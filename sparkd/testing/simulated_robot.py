@@ -14,6 +14,7 @@ from sparkd.remote.service import RemoteSide
 from sparkd.setup.config import Setup
 from sparkd.setup.modes import Mode
 from sparkd.timing.clock import RealClock
+from sparkd.trials.trials_file import TrialsFile
 from sparkd.wiring.remote import remote_side, remote_sources
 from sparkd.wiring.robot import build_sim, for_mode
 from sparkd.wiring.trials import attach_trials
@@ -26,18 +27,20 @@ async def simulated_robot(
     camera: Camera | None = None,
     haptics_period_s: float | None = None,
     status_period_s: float = 0.5,
+    trials_file: TrialsFile | None = None,
 ) -> AsyncIterator[tuple[Daemon, RemoteSide]]:
     """The daemon on the simulated bench in the remote `mode`, wired as `sparkd run --backend
     sim` wires it (the virtual leader offered, the force controller in the force modes), with
-    `camera` for video and `setup.remote` for the server; serving once entered (on the port
-    in `remote.signalling.port`; peers need `remote.signalling.tokens`), the arms at rest and
-    the server closed at the end. For the benchmarks and the tests."""
+    `camera` for video, `setup.remote` for the server and `trials_file` for the trials;
+    serving once entered (on the port in `remote.signalling.port`; peers need
+    `remote.signalling.tokens`), the arms at rest and the server closed at the end. For the
+    benchmarks and the tests."""
     setup = for_mode(setup, mode)
     clock = RealClock()
     remote = remote_side(setup, mode, clock, virtual_leader=True)
     leaders, gloves = remote_sources(remote, mode)
     daemon = build_sim(setup, clock, leaders, gloves, [remote.run])
-    trials = attach_trials(daemon, mode, None)
+    trials = attach_trials(daemon, mode, trials_file)
     remote.attach(daemon, camera, haptics_period_s or 1.0 / setup.glove.map.rate_hz,
                   status_period_s, trials)  # fmt: skip
     daemon.start()

@@ -104,7 +104,7 @@ class ControlSocket:
             return {"ok": False, "error": f"bad request: {first_error(e, 'request')}"}
         try:
             if isinstance(request, TrialCommand) and request.action == "start":
-                trial = self.trials.start(request.task or "", request.operator)
+                trial = self.trials.start(request.task, request.operator)
                 return {"ok": True, "trial": trial.id}
             if isinstance(request, TrialCommand):
                 return {"ok": True, "record": self.trials.finish(request.action).model_dump()}

@@ -44,6 +44,8 @@ class Trials:
         self.controls, self.mode, self.clock, self.file = controls, mode, clock, file
         self.current: Trial | None = None
         self.finished: list[TrialRecord] = []
+        self.default_task: str | None = None
+        """The task a start that names none is of (the simulated bench's `--task`)."""
         self._stops = {name: c.snapshot.protective_stops for name, c in controls.items()}
         self._noted_s = 0.0
         self._writer = ThreadPoolExecutor(1, thread_name_prefix="trials-file")
@@ -54,7 +56,9 @@ class Trials:
         incomplete (None if none)."""
         return None if self.file is None else self.file.recover()
 
-    def start(self, task: str, operator: str = "") -> Trial:
+    def start(self, task: str | None, operator: str = "") -> Trial:
+        """A trial of `task` (None or "": the default task) by `operator`."""
+        task = task or self.default_task or ""
         if self.current is not None:
             raise TrialError(f"trial {self.current.id} ({self.current.task}) is running")
         for field, value in (("task", task), ("operator", operator)):

@@ -1,16 +1,25 @@
-"""The daemon's trials, wired: read on a loop of their own, closed last at shutdown, and the
-robot PC's control socket."""
+"""The daemon's trials, wired: read on a loop of their own, closed last at shutdown; the robot
+PC's control socket; and on the simulated bench, the task whose check ends its trials."""
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from sim.task_spec import TaskSpec
 from sparkd.control.daemon import Daemon
+from sparkd.setup.config import ConfigError
 from sparkd.setup.modes import Mode
 from sparkd.trials.control_socket import ControlSocket
 from sparkd.trials.service import PERIOD_S, Trials
 from sparkd.trials.trials_file import TrialsFile
+
+if TYPE_CHECKING:
+    from sim.task_monitor import TaskMonitor
+
+log = logging.getLogger(__name__)
 
 
 def attach_trials(daemon: Daemon, mode: Mode, file: TrialsFile | None) -> Trials:
@@ -31,3 +40,25 @@ def attach_control_socket(
     socket = ControlSocket(path, trials, daemon, on_listening)
     daemon.add_service(socket.run)
     return socket
+
+
+def attach_task(daemon: Daemon, trials: Trials, task: TaskSpec) -> TaskMonitor:
+    """`task` on `daemon`'s simulated bench (built from `task_scene`): the default task of
+    its trials, and a trial of it running ends as a success once the world shows it done."""
+    world = daemon.world
+    if world is None:
+        raise ConfigError(f"--task {task.name}: tasks are of the simulated bench (--backend sim)")
+    from sim.task_monitor import TaskMonitor  # MuJoCo: only on the simulated bench
+
+    monitor = TaskMonitor(task, daemon.setup.scene, world.model, world.data)
+    trials.default_task = task.name
+
+    def check(_: float) -> None:
+        monitor.update()
+        trial = trials.current
+        if trial is not None and trial.task == task.name and monitor.result().done:
+            log.warning("task %s: done", task.name)
+            trials.finish("success")
+
+    daemon.add_loop("task", PERIOD_S, check)
+    return monitor

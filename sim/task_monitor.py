@@ -1,0 +1,104 @@
+"""Whether a task of the simulated bench is done, read off the world's state (and which arms
+have held which props on the way). The rules: docs/trials.md, "Tasks in simulation"."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+
+from sim.scene import prop_name
+from sim.scene_spec import SceneSpec
+from sim.task_spec import InContainer, OnSquares, TaskSpec
+
+UPRIGHT_TILT_RAD = math.radians(20.0)
+"""A piece leaning more than this is down, not standing [rad]."""
+RESTING_M = 0.01
+"""A piece this close to the table top (its base) rests on it [m]."""
+
+
+@dataclass(frozen=True, slots=True)
+class TaskResult:
+    done: bool
+    detail: str
+    """What is still missing, or "done"."""
+
+
+class TaskMonitor:
+    """Watches `task` in the world (`model`, `data`, built from `task_scene`): `update()`
+    after steps (it notes which arms have held which props), `result()` at any time."""
+
+    def __init__(
+        self, task: TaskSpec, scene: SceneSpec, model: mujoco.MjModel, data: mujoco.MjData
+    ) -> None:
+        self.task, self.scene, self.model, self.data = task, scene, model, data
+        self.bodies = [model.body(prop_name(i, p)).id for i, p in enumerate(scene.props)]
+        self.held_by: list[set[str]] = [set() for _ in scene.props]
+        """The arms whose fingers have touched each prop (both fingers: held)."""
+        self._fingers = {
+            arm: {model.geom(g).id for g in range(model.ngeom) if _finger_geom(model, g, arm)}
+            for arm in (m.name for m in scene.arms)
+        }
+
+    def update(self) -> None:
+        """Note which props each arm holds now (a contact with each of its two fingers)."""
+        touching: dict[tuple[int, str], set[int]] = {}
+        body_of = self.model.geom_bodyid
+        for c in self.data.contact[: self.data.ncon]:
+            for mine, other in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
+                for arm, fingers in self._fingers.items():
+                    if mine in fingers and body_of[other] in self.bodies:
+                        key = (self.bodies.index(int(body_of[other])), arm)
+                        touching.setdefault(key, set()).add(int(body_of[mine]))
+        for (index, arm), finger_bodies in touching.items():
+            if len(finger_bodies) >= 2:
+                self.held_by[index].add(arm)
+
+    def result(self) -> TaskResult:
+        goal = self.task.goal
+        if isinstance(goal, OnSquares):
+            missing = [f"{s.color} square {i}" for i, s in enumerate(self.scene.squares)
+                       if not any(self._on(i, k) for k in self._of_color(s.color))]  # fmt: skip
+            return TaskResult(
+                not missing, "done" if not missing else "empty: " + ", ".join(missing)
+            )
+        if isinstance(goal, InContainer):
+            out = [prop_name(i, p) for i, p in enumerate(self.scene.props)
+                   if p.kind == goal.prop_kind and not self._inside(i)]  # fmt: skip
+            return TaskResult(not out, "done" if not out else "outside: " + ", ".join(out))
+        held = self.held_by[goal.prop]
+        arms = {m.name for m in self.scene.arms}
+        if held != arms:
+            return TaskResult(False, f"held by {sorted(held) or 'no arm'}, not by both")
+        if not self._on(goal.square, goal.prop):
+            return TaskResult(False, "not standing on its square")
+        return TaskResult(True, "done")
+
+    def _of_color(self, color: str) -> list[int]:
+        return [i for i, p in enumerate(self.scene.props) if p.color == color]
+
+    def _on(self, square: int, prop: int) -> bool:
+        """Prop `prop` stands upright on square `square`, resting on the table."""
+        s = self.scene.squares[square]
+        body = self.bodies[prop]
+        x, y, z = self.data.xpos[body]
+        upright = self.data.xmat[body][8] >= math.cos(UPRIGHT_TILT_RAD)
+        half = s.size_m / 2
+        inside = abs(x - s.xy_m[0]) <= half and abs(y - s.xy_m[1]) <= half
+        return bool(upright and inside and z - self.scene.table.top_z_m <= RESTING_M)
+
+    def _inside(self, prop: int) -> bool:
+        """Prop `prop`'s centre of mass is within container 0's walls, below its rim."""
+        box = self.scene.containers[0]
+        x, y, z = self.data.xipos[self.bodies[prop]]
+        inside = (
+            abs(x - box.xy_m[0]) <= box.inner_m[0] / 2
+            and abs(y - box.xy_m[1]) <= box.inner_m[1] / 2
+        )
+        return bool(inside and z - self.scene.table.top_z_m <= box.height_m)
+
+
+def _finger_geom(model: mujoco.MjModel, geom: int, arm: str) -> bool:
+    name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.geom_bodyid[geom])) or ""
+    return name.startswith(f"{arm}/") and "finger" in name

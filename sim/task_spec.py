@@ -1,0 +1,66 @@
+"""The seed's tasks on the simulated bench, as settings: what each puts on the table (seeded,
+randomised starts) and what done means (`sim.task_monitor` reads it off the world). The
+tasks: docs/trials.md, "Tasks in simulation"."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from sim.scene_spec import Container, Prop, SceneSpec, Square
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class OnSquares(_Spec):
+    """Every square holds a piece of its colour, standing."""
+
+    kind: Literal["on_squares"] = "on_squares"
+
+
+class InContainer(_Spec):
+    """Every prop of `prop_kind` lies inside container 0."""
+
+    kind: Literal["in_container"] = "in_container"
+    prop_kind: Literal["pawn", "rook", "king", "marker"] = "marker"
+
+
+class Handover(_Spec):
+    """Prop `prop` stands on square `square`, and both arms have held it on the way."""
+
+    kind: Literal["handover"] = "handover"
+    prop: int = Field(default=0, ge=0)
+    square: int = Field(default=0, ge=0)
+
+
+Goal = Annotated[OnSquares | InContainer | Handover, Field(discriminator="kind")]
+
+
+class TaskSpec(_Spec):
+    """One task: its props, marks and container, how much its start varies, and its goal."""
+
+    name: str = Field(pattern=r"^[a-z][a-z0-9_-]{0,31}$")
+    description: str
+    props: list[Prop] = Field(min_length=1)
+    squares: list[Square] = []
+    containers: list[Container] = Field(default=[], max_length=1)
+    start_jitter_m: float = Field(default=0.01, ge=0, le=0.05)
+    """Each prop starts up to this far from its place, in x and in y, drawn from the seed [m]."""
+    goal: Goal
+
+
+def task_scene(scene: SceneSpec, task: TaskSpec, seed: int) -> SceneSpec:
+    """`scene` with `task`'s props (each moved by the seeded jitter), squares and container
+    in place of its own props."""
+    rng = np.random.default_rng(seed)
+    jitter = task.start_jitter_m
+    props = [
+        p.model_copy(update={"xy_m": tuple(np.add(p.xy_m, rng.uniform(-jitter, jitter, 2)))})
+        for p in task.props
+    ]
+    update = {"props": props, "squares": task.squares, "containers": task.containers}
+    return scene.model_copy(update=update)
