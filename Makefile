@@ -20,10 +20,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The simulated robot in remote-fgc: open the printed URL, take the operator role and drive the
-# arms with the page's virtual leader.
+# The simulated robot in remote-fgc with the chess task on the table: open the printed URL, take
+# the operator role, drive the arms with the page's virtual leader and run trials from its panel.
 demo: system-demo install
-	$(VENV)/bin/sparkd run --mode remote-fgc --backend sim --clock real --status \
+	$(VENV)/bin/sparkd run --mode remote-fgc --backend sim --clock real --status --task chess \
 		$(if $(DURATION),--duration $(DURATION))
 
 # The local mode with the scripted demo leader, no browser needed.

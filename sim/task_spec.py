@@ -59,8 +59,9 @@ def task_scene(scene: SceneSpec, task: TaskSpec, seed: int) -> SceneSpec:
     rng = np.random.default_rng(seed)
     jitter = task.start_jitter_m
     props = [
-        p.model_copy(update={"xy_m": tuple(np.add(p.xy_m, rng.uniform(-jitter, jitter, 2)))})
+        p.model_dump() | {"xy_m": (np.array(p.xy_m) + rng.uniform(-jitter, jitter, 2)).tolist()}
         for p in task.props
     ]
-    update = {"props": props, "squares": task.squares, "containers": task.containers}
-    return scene.model_copy(update=update)
+    fields = {"props": props, "squares": task.model_dump()["squares"],
+              "containers": task.model_dump()["containers"]}  # fmt: skip
+    return SceneSpec.model_validate(scene.model_dump() | fields)

@@ -123,7 +123,9 @@ async def test_a_trial_on_the_bench_counts_the_protective_stop_and_pauses_its_ti
 def test_names_that_are_not_names_are_refused(setup: Setup) -> None:
     daemon, _ = _push_daemon(setup)
     trials = attach_trials(daemon, Mode.LOCAL, None)
-    for task, operator in (("", ""), ("chess", "a b"), ("x" * 65, ""), ("../etc", "")):
+    with pytest.raises(TrialError, match="name the task"):
+        trials.start("", "ada")
+    for task, operator in (("chess", "a b"), ("x" * 65, ""), ("../etc", "")):
         with pytest.raises(TrialError, match="letters, digits"):
             trials.start(task, operator)
     assert trials.current is None

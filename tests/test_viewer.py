@@ -195,10 +195,14 @@ async def test_the_operator_runs_a_trial_from_the_page_and_a_viewer_only_watches
     async with viewer_daemon(setup) as (_, remote):
         trials = remote.trials
         assert trials is not None
+        trials.default_task = "chess"  # as a simulated bench run with --task chess has it
         async with viewer_page(remote.signalling, Role.OPERATOR) as (browser, page):
             assert not await page.evaluate("document.getElementById('trial').hidden")
+            # The robot's own task is offered to start.
+            assert await page.evaluate("document.getElementById('trial-task-input').value") == (
+                "chess"
+            )
             await page.evaluate("""(() => {
-                document.getElementById('trial-task-input').value = 'chess';
                 document.getElementById('trial-operator').value = 'ada';
                 document.getElementById('trial-start').click();
             })()""")

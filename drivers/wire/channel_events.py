@@ -66,6 +66,8 @@ class Hello(_Event):
     role: Literal["operator", "viewer"]
     virtual_leader: bool = False
     """The robot is simulated: the viewer page may offer its virtual leader to an operator."""
+    task: str | None = None
+    """The robot's own task (a simulated bench run with `--task`), which trials are of."""
 
 
 class ArmStatus(BaseModel):

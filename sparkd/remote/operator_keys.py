@@ -19,7 +19,7 @@ KEYS = {"t": "start", "s": "success", "f": "fail", "a": "abort", "r": "recover",
 
 
 class OperatorKeys:
-    """Keys for `bridge`: `t` starts a trial of `task` by `operator`."""
+    """Keys for `bridge`: `t` starts a trial of `task` (None: the robot's own) by `operator`."""
 
     def __init__(self, bridge: OperatorBridge, task: str | None, operator: str) -> None:
         self.bridge, self.task, self.operator = bridge, task, operator
@@ -32,10 +32,7 @@ class OperatorKeys:
         if action is None:
             return
         event: Event
-        if action == "start" and not self.task:
-            self.said = "t: no --task to start"
-            return
-        if action == "start":
+        if action == "start":  # without --task, of the robot's own task (a simulated one)
             event = TrialCommand(action="start", task=self.task, operator=self.operator)
         elif action == "recover":
             event = Recover()

@@ -193,6 +193,7 @@ class RemoteSide:
                 hello = Hello(
                     mode=self.mode, arms=self.arms, role=session.role.value,
                     virtual_leader=self.virtual_leader,
+                    task=None if self.trials is None else self.trials.default_task,
                 )  # fmt: skip
                 session.send_event(hello)
                 self._greeted.add(session)

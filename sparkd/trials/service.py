@@ -59,6 +59,8 @@ class Trials:
     def start(self, task: str | None, operator: str = "") -> Trial:
         """A trial of `task` (None or "": the default task) by `operator`."""
         task = task or self.default_task or ""
+        if not task:
+            raise TrialError("name the task (this robot has no task of its own)")
         if self.current is not None:
             raise TrialError(f"trial {self.current.id} ({self.current.task}) is running")
         for field, value in (("task", task), ("operator", operator)):

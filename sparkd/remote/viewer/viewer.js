@@ -507,6 +507,8 @@ class Viewer {
     $("estop").hidden = !this.canStop();
     $("trial").hidden = false; // everyone sees the trial; only the operator runs it
     $("trial-form").hidden = !operator;
+    const task = $("trial-task-input");
+    if (hello.task && !task.value) task.value = hello.task; // the robot's own task, to start
     if (hello.virtual_leader && operator) this.offerLeader(hello.arms);
   }
 
