@@ -65,9 +65,9 @@ def waypoint_path(
     times, qs, grips = [0.0, start_s], [q, q], [0.0, 0.0]
 
     def keyframe(target: np.ndarray, grip: float, dwell_s: float) -> None:
-        span = float(np.abs(target - qs[-1]).max()) / JOINT_SPEED_RAD_S
-        for extra in (max(span, 0.1), dwell_s) if dwell_s else (max(span, 0.1),):
-            times.append(times[-1] + extra)
+        span = max(float(np.abs(target - qs[-1]).max()) / JOINT_SPEED_RAD_S, 0.1)
+        for after_s in (span, dwell_s) if dwell_s else (span,):
+            times.append(times[-1] + after_s)
             qs.append(target)
             grips.append(grip)
 

@@ -33,6 +33,8 @@ class MujocoGripper:
         self._dt = model.opt.timestep
         self._half_stroke = tool.stroke_m / 2
         joint_a, joint_b = (model.joint(n) for n in names.finger_joints)
+        self.finger_bodies = (int(joint_a.bodyid[0]), int(joint_b.bodyid[0]))
+        """The two fingers' bodies (what touches a held object)."""
         self._qpos_a, self._qpos_b = int(joint_a.qposadr[0]), int(joint_b.qposadr[0])
         self._dof_a, self._dof_b = int(joint_a.dofadr[0]), int(joint_b.dofadr[0])
         self._actuator = model.actuator(names.gripper_actuator).id

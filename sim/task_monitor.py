@@ -6,11 +6,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import mujoco
-
 from sim.scene import prop_name
 from sim.scene_spec import SceneSpec
 from sim.task_spec import InContainer, OnSquares, TaskSpec
+from sim.world import World
 
 UPRIGHT_TILT_RAD = math.radians(20.0)
 """A piece leaning more than this is down, not standing [rad]."""
@@ -26,34 +25,31 @@ class TaskResult:
 
 
 class TaskMonitor:
-    """Watches `task` in the world (`model`, `data`, built from `task_scene`): `update()`
-    after steps (it notes which arms have held which props), `result()` at any time."""
+    """Watches `task` in `world` (built from `task_scene`'s `scene`): `update()` after steps
+    (it notes which arms have held which props), `result()` at any time."""
 
-    def __init__(
-        self, task: TaskSpec, scene: SceneSpec, model: mujoco.MjModel, data: mujoco.MjData
-    ) -> None:
-        self.task, self.scene, self.model, self.data = task, scene, model, data
-        self.bodies = [model.body(prop_name(i, p)).id for i, p in enumerate(scene.props)]
+    def __init__(self, task: TaskSpec, scene: SceneSpec, world: World) -> None:
+        self.task, self.scene, self.data = task, scene, world.data
+        self.bodies = [world.model.body(prop_name(i, p)).id for i, p in enumerate(scene.props)]
         self.held_by: list[set[str]] = [set() for _ in scene.props]
-        """The arms whose fingers have touched each prop (both fingers: held)."""
-        self._fingers = {
-            arm: {model.geom(g).id for g in range(model.ngeom) if _finger_geom(model, g, arm)}
-            for arm in (m.name for m in scene.arms)
-        }
+        """The arms whose two fingers have touched each prop at once (held it)."""
+        self._prop_of = {body: i for i, body in enumerate(self.bodies)}
+        self._arm_of = {finger: arm for arm, gripper in world.grippers.items()
+                        for finger in gripper.finger_bodies}  # fmt: skip
+        self._body_of = world.model.geom_bodyid
 
     def update(self) -> None:
         """Note which props each arm holds now (a contact with each of its two fingers)."""
         touching: dict[tuple[int, str], set[int]] = {}
-        body_of = self.model.geom_bodyid
         for c in self.data.contact[: self.data.ncon]:
-            for mine, other in ((c.geom1, c.geom2), (c.geom2, c.geom1)):
-                for arm, fingers in self._fingers.items():
-                    if mine in fingers and body_of[other] in self.bodies:
-                        key = (self.bodies.index(int(body_of[other])), arm)
-                        touching.setdefault(key, set()).add(int(body_of[mine]))
-        for (index, arm), finger_bodies in touching.items():
-            if len(finger_bodies) >= 2:
-                self.held_by[index].add(arm)
+            a, b = int(self._body_of[c.geom1]), int(self._body_of[c.geom2])
+            for finger, other in ((a, b), (b, a)):
+                arm, prop = self._arm_of.get(finger), self._prop_of.get(other)
+                if arm is not None and prop is not None:
+                    touching.setdefault((prop, arm), set()).add(finger)
+        for (prop, arm), fingers in touching.items():
+            if len(fingers) == 2:
+                self.held_by[prop].add(arm)
 
     def result(self) -> TaskResult:
         goal = self.task.goal
@@ -97,8 +93,3 @@ class TaskMonitor:
             and abs(y - box.xy_m[1]) <= box.inner_m[1] / 2
         )
         return bool(inside and z - self.scene.table.top_z_m <= box.height_m)
-
-
-def _finger_geom(model: mujoco.MjModel, geom: int, arm: str) -> bool:
-    name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, int(model.geom_bodyid[geom])) or ""
-    return name.startswith(f"{arm}/") and "finger" in name

@@ -36,7 +36,7 @@ def scene(i: int) -> np.ndarray:
 
 @pytest.fixture
 async def encoder():
-    process = EncoderProcess("VP8", RemoteParams(keyframe_interval_s=1.0))
+    process = EncoderProcess(RemoteParams(codec="VP8", keyframe_interval_s=1.0))
     try:
         yield process
     finally:
@@ -130,13 +130,13 @@ async def test_a_peers_keyframe_request_and_bitrate_reach_the_track(
         await track.recv()  # the first frame is a keyframe anyway
         sender._send_keyframe()  # what aiortc does on a PLI or FIR
         frame = await track.recv()
-        assert track.keyframes == 2 and vp8_keyframe(frame.payloads)
+        assert track.keyframes == 2 and vp8_keyframe(frame.encoded.payloads)
         await track.recv()
         assert track.keyframes == 2  # asked once, sent once
         # The sender's encoder passes frames through and gives the track the REMB.
         packer = PrePacked()
         packer.target_bitrate = 400_000
-        assert packer.pack(frame) == (frame.payloads, frame.timestamp)
+        assert packer.pack(frame) == (frame.encoded.payloads, frame.encoded.timestamp)
         assert track.bitrate_bps == 400_000
         with pytest.raises(TypeError, match="encoded frames"):
             packer.encode(None)

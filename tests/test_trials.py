@@ -46,7 +46,7 @@ def test_the_timer_pauses_from_an_estop_until_every_stopped_arm_is_engaged_again
         ("right", "viewer_estop", 8.0),
     ]  # fmt: skip
     assert record.peak_force_n == {"left": 27.0, "right": 2.0}
-    assert record.estops_of("left") == 2
+    assert sum(e.arm == "left" for e in record.estops) == 2
 
 
 def _record(**fields: object) -> TrialRecord:

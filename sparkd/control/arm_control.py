@@ -77,8 +77,6 @@ class ArmControl:
         self._good: LeaderSample | None = None
         self._bad: LeaderSample | None = None
         self._bad_logged_s = -math.inf
-        self._operator: LeaderArm | None = None
-        """The operator's leader while `home` stands in for it."""
         state = arm.state()
         self.snapshot = ArmSnapshot(
             mode=guard.mode, reason="", protective_stops=0, q_rad=state.q,
@@ -123,6 +121,7 @@ class ArmControl:
         """Guard the follower's request, send what the guard allows, record it and publish the
         tick's snapshot (`blend_ratio`: the follower's M for this arm, where it has one)."""
         sample, state = reading.sample, reading.state
+        homing = self.leader if isinstance(self.leader, HomingLeader) else None
         was = self.guard.mode
         out = self.guard.step(
             now_s,
@@ -137,9 +136,7 @@ class ArmControl:
                 qd_request=qd_request,
                 enabled=enabled,
                 program_running=state.program_running,
-                speed_cap_rad_s=(
-                    self.leader.speed_rad_s if isinstance(self.leader, HomingLeader) else None
-                ),
+                speed_cap_rad_s=None if homing is None else homing.speed_rad_s,
             ),
         )
         if out.mode is ArmMode.ALIGNING and was is not ArmMode.ALIGNING:
@@ -152,17 +149,16 @@ class ArmControl:
                 p = self.gripper_map.params
                 self.gripper.command(width, p.speed, p.force)
         self.telemetry.record(state, sent_age_s, out)
-        if (
-            isinstance(self.leader, HomingLeader)
-            and self.leader.arrived
-            and not (sample is not None and sample.pedal)
-        ):
-            self._end_homing()
+        if homing is not None and homing.arrived and not (sample is not None and sample.pedal):
+            # Home, pedal up: the operator's leader drives again after the next press.
+            self.leader, homing = homing.leader, None
+            self._good = self._bad = None
+            log.warning("%s: home; the leader drives again once the pedal is pressed", self.name)
         self.snapshot = ArmSnapshot(
             mode=out.mode, reason=out.reason, protective_stops=self.guard.protective_stops,
             q_rad=state.q, tcp_pose=state.tcp_pose, wrench=state.wrench,
             blend_ratio=blend_ratio, leader_bad_samples=self.bad_samples,
-            homing=isinstance(self.leader, HomingLeader),
+            homing=homing is not None,
         )  # fmt: skip
         return out
 
@@ -173,18 +169,11 @@ class ArmControl:
         pedal is up. False if the arm is homing already."""
         if isinstance(self.leader, HomingLeader):
             return False
-        self._operator = self.leader
         self.leader = HomingLeader(self.leader, self.arm.state().q, home_q, speed_rad_s, clock,
                                    lambda: self.guard.mode is ArmMode.ENGAGED)  # fmt: skip
         self._good = self._bad = None
         log.warning("%s: homing: hold the pedal to move home", self.name)
         return True
-
-    def _end_homing(self) -> None:
-        if self._operator is not None:
-            self.leader, self._operator = self._operator, None
-            self._good = self._bad = None
-            log.warning("%s: home; the leader drives again once the pedal is pressed", self.name)
 
     def halt(self, decel_rad_s2: float) -> None:
         """Command the arm to rest at `decel_rad_s2` by its own ramp, past the guard: the last

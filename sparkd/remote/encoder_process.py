@@ -48,11 +48,11 @@ class Encoded:
 
 
 class EncoderProcess:
-    """`codec` ("VP8" or "H264") at `params`' keyframe interval and bitrate range, in a
-    process started by the first `encode`."""
+    """`params`' codec at its keyframe interval and bitrate range, in a process started by
+    the first `encode`."""
 
-    def __init__(self, codec: str, params: RemoteParams) -> None:
-        self.codec, self.params = codec, params
+    def __init__(self, params: RemoteParams) -> None:
+        self.codec, self.params = params.codec, params
         self._process: BaseProcess | None = None
         self._conn: Connection | None = None
 

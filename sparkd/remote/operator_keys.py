@@ -16,6 +16,8 @@ from sparkd.remote.operator_bridge import OperatorBridge
 KEYS = {"t": "start", "s": "success", "f": "fail", "a": "abort", "r": "recover", "h": "home",
         "e": "estop", " ": "estop"}  # fmt: skip
 """Key → what it asks the robot."""
+_PLAIN = {"recover": Recover, "home": Home, "estop": EStop}
+"""The requests that carry nothing but their type."""
 
 
 class OperatorKeys:
@@ -32,14 +34,10 @@ class OperatorKeys:
         if action is None:
             return
         event: Event
-        if action == "start":  # without --task, of the robot's own task (a simulated one)
+        if action in _PLAIN:
+            event = _PLAIN[action]()
+        elif action == "start":  # without --task, of the robot's own task (a simulated one)
             event = TrialCommand(action="start", task=self.task, operator=self.operator)
-        elif action == "recover":
-            event = Recover()
-        elif action == "home":
-            event = Home()
-        elif action == "estop":
-            event = EStop()
         else:
             event = TrialCommand(action=action)  # type: ignore[arg-type]
         sent = self.bridge.send_event(event)

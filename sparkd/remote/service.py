@@ -38,6 +38,7 @@ from sparkd.remote.peer_session import PeerSession, Role
 from sparkd.remote.signalling import Signalling, ViewerConfig
 from sparkd.setup.remote_params import RemoteParams
 from sparkd.timing.clock import Clock, now_us
+from sparkd.trials.requests import Request, carry_out, what
 from sparkd.trials.service import TrialError, Trials
 
 log = logging.getLogger(__name__)
@@ -146,31 +147,18 @@ class RemoteSide:
                 cause = "operator_estop" if session.role is Role.OPERATOR else "viewer_estop"
                 self.trials.estop(cause)
             self.leaders.estop()
-        elif isinstance(event, TrialCommand):
-            self._trial(session, event)
-        elif isinstance(event, Recover) and self.daemon is not None:
-            self._recover(session, self.daemon)
-        elif isinstance(event, Home) and self.daemon is not None and not self.daemon.home():
-            session.send_event(Error(text="home: no arm can go home (each is homing already "
-                                     "or in a protective stop)"))  # fmt: skip
+        elif isinstance(event, TrialCommand | Recover | Home):
+            self._request(session, event)
 
-    def _recover(self, session: PeerSession, daemon: Daemon) -> None:
-        """The operator's `recover` (a viewer's never gets here), as SIGUSR1 on the robot PC."""
-        if not daemon.recover_protective_stops():
-            session.send_event(Error(text="recover: no arm is in a protective stop"))
-
-    def _trial(self, session: PeerSession, command: TrialCommand) -> None:
-        """The operator's trial event (a viewer's never gets here); what cannot be done now is
-        answered with an error event saying why."""
+    def _request(self, session: PeerSession, request: Request) -> None:
+        """The operator's request (a viewer's never gets here), as the robot PC's own would
+        be carried out; what cannot be done now is answered with an error event saying why."""
         try:
-            if self.trials is None:
+            if self.trials is None or self.daemon is None:
                 raise TrialError("this robot runs no trials")
-            if command.action == "start":
-                self.trials.start(command.task, command.operator)
-            else:
-                self.trials.finish(command.action)
+            carry_out(request, self.trials, self.daemon)
         except TrialError as e:
-            session.send_event(Error(text=f"trial {command.action}: {e}"))
+            session.send_event(Error(text=f"{what(request)}: {e}"))
 
     def status_tick(self, controls: dict[str, ArmControl]) -> None:
         """Each arm's guard mode, protective stops and pose, and the leader messages' delay, to

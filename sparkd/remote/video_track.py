@@ -21,7 +21,7 @@ from aiortc.rtcrtptransceiver import RTCRtpTransceiver
 
 from drivers.base import Camera
 from sparkd.remote import aiortc_patches
-from sparkd.remote.encoder_process import CLOCK_RATE, EncoderError, EncoderProcess
+from sparkd.remote.encoder_process import CLOCK_RATE, Encoded, EncoderError, EncoderProcess
 from sparkd.setup.remote_params import RemoteParams
 
 log = logging.getLogger(__name__)
@@ -29,10 +29,9 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, slots=True)
 class EncodedFrame:
-    """A frame as `CameraTrack` gives it to its sender: RTP payloads and their timestamp."""
+    """A frame as `CameraTrack` gives it to its sender."""
 
-    payloads: list[bytes]
-    timestamp: int
+    encoded: Encoded
     track: CameraTrack
     """Where the sender's bitrate estimate goes (`PrePacked`)."""
 
@@ -53,7 +52,7 @@ class CameraTrack(MediaStreamTrack):
         self.bitrate_bps = 0
         """The receiver's latest estimate (REMB) [bit/s]; 0 until it sends one."""
         self._keyframe_asked = False
-        self._encoder = EncoderProcess(params.codec, params)
+        self._encoder = EncoderProcess(params)
         self._last_s = self.epoch_s
 
     def request_keyframe(self) -> None:
@@ -73,7 +72,7 @@ class CameraTrack(MediaStreamTrack):
             raise MediaStreamError(str(e)) from e
         self.sent += 1
         self.keyframes += encoded.keyframe
-        return EncodedFrame(encoded.payloads, encoded.timestamp, self)
+        return EncodedFrame(encoded, self)
 
     async def close(self) -> None:
         """End the track and its encoder process."""
@@ -97,7 +96,7 @@ class PrePacked(Encoder):
 
     def pack(self, packet: EncodedFrame) -> tuple[list[bytes], int]:  # type: ignore[override]
         packet.track.bitrate_bps = self.target_bitrate
-        return packet.payloads, packet.timestamp
+        return packet.encoded.payloads, packet.encoded.timestamp
 
 
 def install_senders() -> None:

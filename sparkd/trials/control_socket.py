@@ -23,6 +23,7 @@ from drivers.wire.channel_events import Home, Recover, TrialCommand
 from drivers.wire.validation import first_error
 from sparkd.control.daemon import Daemon
 from sparkd.setup.config import ConfigError
+from sparkd.trials.requests import carry_out
 from sparkd.trials.service import TrialError, Trials
 
 LINE_LIMIT = 4096
@@ -34,8 +35,10 @@ class StatusRequest(BaseModel):
     type: Literal["status"] = "status"
 
 
-Request = Annotated[TrialCommand | Recover | Home | StatusRequest, Field(discriminator="type")]
-_REQUEST: TypeAdapter[Request] = TypeAdapter(Request)
+SocketRequest = Annotated[
+    TrialCommand | Recover | Home | StatusRequest, Field(discriminator="type")
+]
+_REQUEST: TypeAdapter[SocketRequest] = TypeAdapter(SocketRequest)
 
 
 def default_path() -> Path:
@@ -102,25 +105,12 @@ class ControlSocket:
             request = _REQUEST.validate_json(line)
         except ValidationError as e:
             return {"ok": False, "error": f"bad request: {first_error(e, 'request')}"}
+        if isinstance(request, StatusRequest):
+            return {"ok": True, "status": self.status()}
         try:
-            if isinstance(request, TrialCommand) and request.action == "start":
-                trial = self.trials.start(request.task, request.operator)
-                return {"ok": True, "trial": trial.id}
-            if isinstance(request, TrialCommand):
-                return {"ok": True, "record": self.trials.finish(request.action).model_dump()}
-            if isinstance(request, Recover):
-                arms = self.daemon.recover_protective_stops()
-                if not arms:
-                    raise TrialError("no arm is in a protective stop")
-                return {"ok": True, "recovering": arms}
-            if isinstance(request, Home):
-                arms = self.daemon.home()
-                if not arms:
-                    raise TrialError("no arm can go home")
-                return {"ok": True, "homing": arms}
+            return {"ok": True} | carry_out(request, self.trials, self.daemon)
         except TrialError as e:
             return {"ok": False, "error": str(e)}
-        return {"ok": True, "status": self.status()}
 
     def status(self) -> dict[str, object]:
         """Each arm's guard mode, and the trial in progress."""

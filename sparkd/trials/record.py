@@ -57,9 +57,6 @@ class TrialRecord(_Line):
     peak_force_n: dict[str, float] = {}
     """Each arm's largest TCP force during the trial [N]."""
 
-    def estops_of(self, arm: str) -> int:
-        return sum(1 for e in self.estops if e.arm == arm)
-
 
 def load_trials(paths: Iterable[Path]) -> list[TrialRecord]:
     """Every trial of the files `paths`, in order. A line that is not a trial (a crash's half

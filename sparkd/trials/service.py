@@ -46,6 +46,9 @@ class Trials:
         self.finished: list[TrialRecord] = []
         self.default_task: str | None = None
         """The task a start that names none is of (the simulated bench's `--task`)."""
+        self.task_done: Callable[[], bool] | None = None
+        """The simulated bench's check of `default_task` (asked every tick while a trial of
+        it runs): done ends the trial as a success."""
         self._stops = {name: c.snapshot.protective_stops for name, c in controls.items()}
         self._noted_s = 0.0
         self._writer = ThreadPoolExecutor(1, thread_name_prefix="trials-file")
@@ -104,7 +107,8 @@ class Trials:
             self._note(self.clock.now())
 
     def tick(self, now_s: float) -> None:
-        """Read each arm's snapshot: new protective stops, engagement, peak force."""
+        """Read each arm's snapshot (new protective stops, engagement, peak force), and end a
+        trial of the bench's task that its check finds done."""
         trial = self.current
         for name, control in self.controls.items():
             snap = control.snapshot
@@ -117,7 +121,13 @@ class Trials:
                 trial.estop({name: force}, "protective_stop", now_s)
                 self._note(now_s)
             trial.observe(name, snap.engaged and not snap.homing, force, now_s)
-        if trial is not None and now_s - self._noted_s >= NOTE_EVERY_S:
+        if trial is None:
+            return
+        done = self.task_done
+        if trial.task == self.default_task and done is not None and done():
+            log.warning("task %s: done", trial.task)
+            self.finish("success")
+        elif now_s - self._noted_s >= NOTE_EVERY_S:
             self._note(now_s)
 
     async def close(self) -> None:

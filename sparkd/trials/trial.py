@@ -22,16 +22,17 @@ class Trial:
         self.waiting: set[str] = set()
         """Arms stopped by an e-stop that are not engaged again: the timer is paused."""
         self._paused_s = 0.0
-        self._paused_since: float | None = None
+        """Time paused before the pause in progress [s]."""
+        self._paused_since = 0.0
+        """When the pause in progress began, while `waiting` [s]."""
 
     @property
     def paused(self) -> bool:
-        return self._paused_since is not None
+        return bool(self.waiting)
 
     def time_s(self, now_s: float) -> float:
         """The task timer at `now_s` [s]."""
-        since = self._paused_since
-        paused = self._paused_s + (0.0 if since is None else now_s - since)
+        paused = self._paused_s + (now_s - self._paused_since if self.waiting else 0.0)
         return max(0.0, now_s - self.started_s - paused)
 
     def estop(self, forces: dict[str, float], cause: EStopCause, now_s: float) -> None:
@@ -41,18 +42,17 @@ class Trial:
             at_s = now_s - self.started_s
             self.estops.append(TrialEStop(arm=arm, cause=cause, at_s=at_s, force_n=force_n))
             self.peak_force_n[arm] = max(self.peak_force_n.get(arm, 0.0), force_n)
-        self.waiting |= set(forces)
-        if self.waiting and self._paused_since is None:
+        if forces and not self.waiting:
             self._paused_since = now_s
+        self.waiting |= set(forces)
 
     def observe(self, arm: str, engaged: bool, force_n: float, now_s: float) -> None:
         """`arm`'s state at `now_s`: engaged or not, and its largest TCP force since the last."""
         self.peak_force_n[arm] = max(self.peak_force_n.get(arm, 0.0), force_n)
         if engaged and arm in self.waiting:
             self.waiting.discard(arm)
-            if not self.waiting and self._paused_since is not None:
+            if not self.waiting:
                 self._paused_s += now_s - self._paused_since
-                self._paused_since = None
 
     def record(self, outcome: Outcome, now_s: float) -> TrialRecord:
         """The trial's line, as it stands at `now_s`."""

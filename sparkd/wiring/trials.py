@@ -3,7 +3,6 @@ PC's control socket; and on the simulated bench, the task whose check ends its t
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -18,8 +17,6 @@ from sparkd.trials.trials_file import TrialsFile
 
 if TYPE_CHECKING:
     from sim.task_monitor import TaskMonitor
-
-log = logging.getLogger(__name__)
 
 
 def attach_trials(daemon: Daemon, mode: Mode, file: TrialsFile | None) -> Trials:
@@ -50,15 +47,11 @@ def attach_task(daemon: Daemon, trials: Trials, task: TaskSpec) -> TaskMonitor:
         raise ConfigError(f"--task {task.name}: tasks are of the simulated bench (--backend sim)")
     from sim.task_monitor import TaskMonitor  # MuJoCo: only on the simulated bench
 
-    monitor = TaskMonitor(task, daemon.setup.scene, world.model, world.data)
-    trials.default_task = task.name
+    monitor = TaskMonitor(task, daemon.setup.scene, world)
 
-    def check(_: float) -> None:
+    def done() -> bool:
         monitor.update()
-        trial = trials.current
-        if trial is not None and trial.task == task.name and monitor.result().done:
-            log.warning("task %s: done", task.name)
-            trials.finish("success")
+        return monitor.result().done
 
-    daemon.add_loop("task", PERIOD_S, check)
+    trials.default_task, trials.task_done = task.name, done
     return monitor

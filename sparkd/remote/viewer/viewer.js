@@ -540,7 +540,6 @@ class Viewer {
   /** Start a trial of the task typed in, or end the one running (`success`, `fail`,
    * `abort`): the operator's only; the robot answers what it cannot do with an error. */
   trial(action) {
-    if (this.hello?.role !== "operator") return;
     const fields = { action };
     if (action === "start") {
       const task = $("trial-task-input");
@@ -548,24 +547,24 @@ class Viewer {
       fields.task = task.value;
       fields.operator = $("trial-operator").value;
     }
-    this.setMessage(this.send(event("trial", fields)) ? `trial ${action} sent`
-      : `trial ${action} NOT sent: the link is down`);
+    this.request(`trial ${action}`, event("trial", fields), "");
   }
 
   /** Recover every arm in a protective stop (then a pedal press engages it). */
   recover() {
-    if (this.hello?.role !== "operator") return;
-    this.setMessage(this.send(event("recover"))
-      ? "recover sent: release and press a pedal to engage again"
-      : "recover NOT sent: the link is down");
+    this.request("recover", event("recover"), ": release and press a pedal to engage again");
   }
 
   /** Every arm home, hold-to-run: each moves only while its pedal is held. */
   home() {
+    this.request("home", event("home"), ": press and hold a pedal to move that arm home");
+  }
+
+  /** One of the operator's requests (`what`, the event `text`), and whether it went; a
+   * viewer's page sends none (the robot would refuse it). */
+  request(what, text, hint) {
     if (this.hello?.role !== "operator") return;
-    this.setMessage(this.send(event("home"))
-      ? "home sent: press and hold a pedal to move that arm home"
-      : "home NOT sent: the link is down");
+    this.setMessage(this.send(text) ? `${what} sent${hint}` : `${what} NOT sent: the link is down`);
   }
 
   setMessage(text) {
