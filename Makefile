@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 DURATION ?=
 
-.PHONY: install demo demo-local test test-unit test-thorough test-realtime bench fuzz estops lint
+.PHONY: install demo demo-local test test-unit test-thorough bench fuzz estops lint
 
 # The CPU build of torch first, from a named source: a plain `torch` requirement would pull a
 # multi-GB CUDA build. A wheel directory on this machine if it has one, else PyTorch's CPU index.
@@ -44,11 +44,6 @@ test-unit: system-demo install
 # as long as `make test`.
 test-thorough: system-test install lint
 	HYPOTHESIS_PROFILE=thorough $(VENV)/bin/pytest -q -rs
-
-# The tests marked `realtime`, which judge the daemon at its real 500 Hz: only meaningful on a
-# machine that holds it (they are skipped otherwise, with the probe's figures).
-test-realtime: system-test install
-	SPARKD_REALTIME=1 $(VENV)/bin/pytest -q -rs -m realtime
 
 # Debian packages the job needs (scripts/system-packages): installed as root, else named.
 system-%:

@@ -24,6 +24,7 @@ from sparkd.remote.service import RemoteSide
 from sparkd.setup.config import Setup
 from sparkd.timing.clock import Clock, Timer
 from sparkd.wiring.leaders import make_leaders
+from tests.support.recorder import Recorder
 from tests.support.remote import AT_REST_RAD_S, guard_reason, relayed, remote_daemon, token
 from tests.support.ur import until
 
@@ -233,6 +234,7 @@ async def test_a_poor_link_drives_the_arm_and_a_blackout_stops_it_until_the_peda
     ):
         control, relay = daemon.controls["left"], operator.relay
         guard, arm = control.guard, control.arm
+        ticks = Recorder(daemon)
 
         # (a) 20 ± 5 ms and 2 % loss: the soft start engages and the arm tracks the demo.
         def engaged() -> bool:
@@ -256,14 +258,21 @@ async def test_a_poor_link_drives_the_arm_and_a_blackout_stops_it_until_the_peda
         # (b) A 2 s blackout: the samples go stale and the guard stops the arm.
         late = remote.leaders.late
         relay.blackout(2.0)
-        dark_at = time.perf_counter()
+        dark_at = daemon.clock.now()
         # (The guard eases off a late leader while still engaged, so the arm may come to rest
         # a few ticks before the stale timeout turns it to STOPPED.)
         stopped = lambda: resting(daemon) and guard.mode is ArmMode.STOPPED  # noqa: E731
-        rest = await until(stopped, 1.0, "the arm stopped")
+        await until(stopped, 1.0, "the arm stopped")
         assert "leader stale" in guard_reason(daemon)
-        # Stale 100 ms after the last sample (≤ 25 ms on its way), then a 10 rad/s² stop from
-        # the demo's ≤ 1.1 rad/s.
+        # On the ticks' own times: the first tick after the blackout began at which the guard
+        # has stopped the arm, sends zero, and reads it at rest. Stale 100 ms after the last
+        # sample (≤ 25 ms on its way), then a 10 rad/s² stop from the demo's ≤ 1.1 rad/s.
+        out, read = ticks.out["left"], ticks.speed["left"]
+        rest = next(
+            t for k, (t, o) in enumerate(out)
+            if t > dark_at and o.mode is ArmMode.STOPPED and not o.qd.any()
+            and read[k] < AT_REST_RAD_S
+        )  # fmt: skip
         assert rest - dark_at < 0.35
         await until(lambda: not relay.dark, 3.0, "the blackout is over")
         fresh = steady(remote)

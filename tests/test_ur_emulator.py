@@ -50,9 +50,7 @@ CLIENT = textwrap.dedent(
 
 @pytest.mark.realtime
 @pytest.mark.ur
-def test_the_control_client_uploads_streams_stops_and_trips_the_watchdog(
-    realtime_capable: tuple[bool, str],
-) -> None:
+def test_the_control_client_uploads_streams_stops_and_trips_the_watchdog() -> None:
     host = "127.0.0.51"
     with ur_controllers(host, "127.0.0.54", lifetime_s=8.0) as server:
         done = subprocess.run(
@@ -72,10 +70,9 @@ def test_the_control_client_uploads_streams_stops_and_trips_the_watchdog(
     assert left["host"] == host and left["program_stops"][-1][1].startswith("watchdog")
     # A client pacing itself with initPeriod/waitPeriod, not locked to the controller's
     # cycles, lets a few cycles see two commands; the UR link worker must not (test_ur_link).
-    # How few depends on both keeping time, which only a real-time capable machine does.
+    # (5 of 3978 with busy loops on both of this machine's cores.)
     assert left["cycles"] > 2000
-    if realtime_capable[0]:
-        assert left["doubled"] < 0.01 * left["cycles"]
+    assert left["doubled"] < 0.01 * left["cycles"]
 
 
 @pytest.mark.ur
