@@ -356,6 +356,8 @@ class Worker:
             return
         except StopIteration:
             log.info("%s: recovered", self.host)
+            # The report that says so says the program plays, not what this cycle began with.
+            self._running = self.rc is not None and self.rc.isProgramRunning()
         except (RuntimeError, RecoveryFailed) as e:
             log.error("%s: recovery failed: %s", self.host, e)
             self._counts["recover_failed"] += 1
