@@ -86,8 +86,9 @@ class Report:
     late_cycles: int
     """Controller cycles left without a command because their state package came too late."""
     close_sends: int
-    """Commands sent less than half a controller cycle after the previous one: what would let
-    one controller cycle see two of them (none, by the worker's design)."""
+    """Commands sent less than `worker.GUARD_S` after the previous one: what would let one
+    controller cycle see two of them (none, by the worker's design: a command answers a package
+    whose cycle began at least that long after the previous one left)."""
     command_seq: int
     """The `Command.seq` last sent to the arm."""
     period_p50_us: float

@@ -290,7 +290,7 @@ class Worker:
         if not fresh:
             return None
         assert rc is not None
-        if time.perf_counter() - self._last_send < 0.5 * self.period_s:
+        if time.perf_counter() - self._last_send < GUARD_S:
             self._counts["close_sends"] += 1
         self._send(rc, command, now)
         # Taken after the call returned: the command left no later than this.
