@@ -1,5 +1,5 @@
 """The bimanual bench as one MuJoCo model: floor, table, both arms with grippers, the props (chess
-pieces, markers), the squares marked on the table and a box."""
+pieces, markers), a knotted rope, the squares marked on the table and a box."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import numpy as np
 
 from controllers.robot_model import RobotModel
 from sim.mjcf import arm_mjcf, fmt
+from sim.rope import add_rope, centre_line
 from sim.scene_spec import Container, Prop, SceneSpec
 
 WORLD_BIT = 1
@@ -115,6 +116,8 @@ def scene_xml(robot: RobotModel, scene: SceneSpec) -> str:
     )
     for i, prop in enumerate(scene.props):
         _piece(world, prop_name(i, prop), prop, top, world_geom)
+    for i, rope in enumerate(scene.ropes):
+        add_rope(world, rope_name(i), centre_line(rope, top), rope, world_geom, COLORS[rope.color])
     for i, square in enumerate(scene.squares):
         # A thin slab just above the top, drawn only (contype 0): pieces stand on the table.
         half = square.size_m / 2
@@ -148,6 +151,11 @@ def build_scene(robot: RobotModel, scene: SceneSpec) -> mujoco.MjModel:
 def prop_name(index: int, prop: Prop) -> str:
     """The body (and free joint) name of the scene's `index`-th prop: "king0", "pawn2", …"""
     return f"{prop.kind}{index}"
+
+
+def rope_name(index: int) -> str:
+    """The name of the scene's `index`-th rope (its bodies are "<name>_<segment>")."""
+    return f"rope{index}"
 
 
 def _piece(world: ET.Element, name: str, prop: Prop, top_z_m: float, geom: dict[str, str]) -> None:

@@ -26,6 +26,18 @@ class Prop(_Spec):
     color: Color = "natural"
 
 
+class Rope(_Spec):
+    """A rope tied in an overhand knot, lying on the table (`sim.rope`)."""
+
+    xy_m: Vec2
+    """The knot's centre on the table [m]."""
+    scale_m: float = Field(default=0.025, ge=0.015, le=0.05)
+    """The trefoil's scale: the knot spans about six times it [m]."""
+    radius_m: float = Field(default=0.005, ge=0.002, le=0.01)
+    """The rope's radius [m]."""
+    color: Color = "natural"
+
+
 class Square(_Spec):
     """A coloured square marked on the table top (drawn only: nothing collides with it)."""
 
@@ -79,6 +91,7 @@ class SceneSpec(_Spec):
     arms: list[ArmMount] = Field(min_length=1, max_length=2)
     table: Table
     props: list[Prop] = []
+    ropes: list[Rope] = []
     squares: list[Square] = []
     containers: list[Container] = []
     servo: Servo

@@ -6,9 +6,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from sim.scene import prop_name
+from sim.knot import determinant
+from sim.rope import rope_bodies, rope_nodes
+from sim.scene import prop_name, rope_name
 from sim.scene_spec import SceneSpec
-from sim.task_spec import InContainer, OnSquares, TaskSpec
+from sim.task_spec import InContainer, OnSquares, TaskSpec, Untied
 from sim.world import World
 
 UPRIGHT_TILT_RAD = math.radians(20.0)
@@ -29,7 +31,8 @@ class TaskMonitor:
     (it notes which arms have held which props), `result()` at any time."""
 
     def __init__(self, task: TaskSpec, scene: SceneSpec, world: World) -> None:
-        self.task, self.scene, self.data = task, scene, world.data
+        self.task, self.scene, self.model, self.data = task, scene, world.model, world.data
+        self.ropes = [rope_bodies(world.model, rope_name(i)) for i in range(len(scene.ropes))]
         self.bodies = [world.model.body(prop_name(i, p)).id for i, p in enumerate(scene.props)]
         self.held_by: list[set[str]] = [set() for _ in scene.props]
         """The arms whose two fingers have touched each prop at once (held it)."""
@@ -63,6 +66,11 @@ class TaskMonitor:
             out = [prop_name(i, p) for i, p in enumerate(self.scene.props)
                    if p.kind == goal.prop_kind and not self._inside(i)]  # fmt: skip
             return TaskResult(not out, "done" if not out else "outside: " + ", ".join(out))
+        if isinstance(goal, Untied):
+            knot = determinant(rope_nodes(self.model, self.data, self.ropes[goal.rope]))
+            done = knot == 1
+            return TaskResult(done, "done" if done else f"knotted: rope{goal.rope} "
+                              f"(knot determinant {knot})")  # fmt: skip
         held = self.held_by[goal.prop]
         arms = {m.name for m in self.scene.arms}
         if held != arms:

@@ -7,9 +7,9 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from sim.scene_spec import Container, Prop, SceneSpec, Square
+from sim.scene_spec import Container, Prop, Rope, SceneSpec, Square
 
 
 class _Spec(BaseModel):
@@ -37,31 +37,53 @@ class Handover(_Spec):
     square: int = Field(default=0, ge=0)
 
 
-Goal = Annotated[OnSquares | InContainer | Handover, Field(discriminator="kind")]
+class Untied(_Spec):
+    """Rope `rope` is knotted no more (`sim.knot`)."""
+
+    kind: Literal["untied"] = "untied"
+    rope: int = Field(default=0, ge=0)
+
+
+Goal = Annotated[OnSquares | InContainer | Handover | Untied, Field(discriminator="kind")]
 
 
 class TaskSpec(_Spec):
-    """One task: its props, marks and container, how much its start varies, and its goal."""
+    """One task: its props, ropes, marks and container, how much its start varies, and its
+    goal."""
 
     name: str = Field(pattern=r"^[a-z][a-z0-9_-]{0,31}$")
     description: str
-    props: list[Prop] = Field(min_length=1)
+    props: list[Prop] = []
+    ropes: list[Rope] = []
     squares: list[Square] = []
     containers: list[Container] = Field(default=[], max_length=1)
     start_jitter_m: float = Field(default=0.01, ge=0, le=0.05)
-    """Each prop starts up to this far from its place, in x and in y, drawn from the seed [m]."""
+    """Each prop and rope starts up to this far from its place, in x and in y, drawn from the
+    seed [m]."""
     goal: Goal
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TaskSpec:
+        if not self.props and not self.ropes:
+            raise ValueError(f"task {self.name}: props or ropes: a task needs something to move")
+        if isinstance(self.goal, Untied) and self.goal.rope >= len(self.ropes):
+            raise ValueError(f"task {self.name}: goal.rope = {self.goal.rope}, but the task "
+                             f"has {len(self.ropes)} rope(s)")  # fmt: skip
+        return self
 
 
 def task_scene(scene: SceneSpec, task: TaskSpec, seed: int) -> SceneSpec:
-    """`scene` with `task`'s props (each moved by the seeded jitter), squares and container
-    in place of its own props."""
+    """`scene` with `task`'s props and ropes (each moved by the seeded jitter), squares and
+    container in place of its own."""
     rng = np.random.default_rng(seed)
     jitter = task.start_jitter_m
-    props = [
-        p.model_dump() | {"xy_m": (np.array(p.xy_m) + rng.uniform(-jitter, jitter, 2)).tolist()}
-        for p in task.props
-    ]
-    fields = {"props": props, "squares": task.model_dump()["squares"],
+
+    def moved(items: list[Prop] | list[Rope]) -> list[dict[str, object]]:
+        shifts = rng.uniform(-jitter, jitter, (len(items), 2))
+        return [x.model_dump() | {"xy_m": (np.array(x.xy_m) + d).tolist()}
+                for x, d in zip(items, shifts, strict=True)]  # fmt: skip
+
+    fields = {"props": moved(task.props), "ropes": moved(task.ropes),
+              "squares": task.model_dump()["squares"],
               "containers": task.model_dump()["containers"]}  # fmt: skip
     return SceneSpec.model_validate(scene.model_dump() | fields)

@@ -54,7 +54,7 @@ async def test_each_task_is_solved_through_the_daemon_and_ends_its_trial(
 @pytest.mark.parametrize(
     ("name", "missing"),
     [("chess", "empty: red square 0"), ("markers", "outside: marker0"),
-     ("handover", "held by ['left'], not by both")],
+     ("handover", "held by ['left'], not by both"), ("knot", "knotted: rope0")],
 )  # fmt: skip
 async def test_a_dropped_piece_leaves_the_task_undone(
     setup: Setup, name: str, missing: str

@@ -21,7 +21,7 @@ from sparkd.bench.remote import bench_remote
 from sparkd.bench.serial import bench_serial
 from sparkd.bench.ur import bench_ur
 from sparkd.control.daemon import Daemon
-from sparkd.setup.config import Setup, load_setup, with_follower
+from sparkd.setup.config import Setup, load_setup, load_task, with_follower
 from sparkd.timing.clock import RealClock
 from sparkd.timing.stats import Samples
 from sparkd.wiring.leaders import make_leaders
@@ -68,6 +68,25 @@ async def _daemon_run(setup: Setup, duration_s: float) -> Daemon:
     return daemon
 
 
+async def _knot(setup: Setup, duration_s: float) -> dict[str, dict[str, object]]:
+    """The physics step with the knot task's rope on the table (the demo leader moving the
+    arms beside it), and its check: the knot read off the rope's nodes."""
+    from sim.task_monitor import TaskMonitor  # MuJoCo: only for the simulated bench
+    from sim.task_spec import task_scene
+
+    task = load_task("knot")
+    scene = task_scene(setup.scene, task, seed=0)
+    daemon = await _daemon_run(setup.model_copy(update={"scene": scene}), duration_s)
+    assert daemon.world is not None
+    monitor, checks = TaskMonitor(task, scene, daemon.world), Samples()
+    for _ in range(1000):
+        began = time.perf_counter()
+        monitor.result()
+        checks.record(time.perf_counter() - began)
+    return {"sim.step_us.knot": _entry(daemon.loops[0].work_time),
+            "task.check_us.knot": _entry(checks)}  # fmt: skip
+
+
 async def _measure(config: Path, duration_s: float) -> dict[str, dict[str, object]]:
     setup = load_setup(config)
     daemon = await _daemon_run(setup, duration_s)
@@ -83,6 +102,7 @@ async def _measure(config: Path, duration_s: float) -> dict[str, dict[str, objec
         "control.tick_work_us.force": _entry(forced.work_time),
         "control.overruns.force": {"unit": "count", "value": forced.overruns},
         "sim.step_us": _entry(world.work_time),
+        **await _knot(setup, duration_s / 2),
         "baseline.asyncio_sleep_period_us": _entry(baseline),
     }
 

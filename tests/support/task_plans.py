@@ -16,6 +16,7 @@ from drivers.pick_place import (
     waypoint_path,
 )
 from drivers.scripted_leader import ScriptedLeader, keyframe_script
+from sim.rope import LAST_UNDER_T, direction, trefoil
 from sim.scene_spec import SceneSpec
 from sparkd.setup.config import Setup
 from sparkd.timing.clock import Clock
@@ -84,7 +85,32 @@ def handover(scene: SceneSpec, drop: bool = False) -> Plan:
     return {"left": left, "right": [] if drop else right}
 
 
-PLANS = {"chess": chess, "markers": markers, "handover": handover}
+def knot(scene: SceneSpec, drop: bool = False) -> Plan:
+    """The left arm takes the rope a little before it passes under for the last time and drags
+    it 10 cm back the way it came, so the short end slips back out under the crossing strand;
+    `drop`: the rope slips out of its grasp before the drag."""
+    rope, z = scene.ropes[0], scene.table.top_z_m
+    grasp_t = LAST_UNDER_T - 0.25
+    (gx, gy), back = trefoil(rope, grasp_t), -direction(LAST_UNDER_T)
+    (dx, dy) = (gx, gy) + 0.10 * back
+    across = np.array([*(-direction(grasp_t)[1], direction(grasp_t)[0]), 0.0])
+    down = np.array([0.0, 0.0, -1.0])
+    # Tool z down, the fingers closing across the rope (the tool's y axis).
+    rotation = np.column_stack([np.cross(across, down), across, down])
+    # The fingertips reach 1 cm past the TCP: they pass 6 mm over the table.
+    grasp = z + 0.016
+    left = [
+        Waypoint((gx, gy, z + 0.12), 0.0, rotation=rotation),
+        Waypoint((gx, gy, grasp), 0.0, steps=6), Waypoint(None, 1.0, dwell_s=SQUEEZE_S),
+        Waypoint(None, 0.0 if drop else 1.0),
+        Waypoint((dx, dy, grasp + 0.01), 0.0 if drop else 1.0, steps=8),
+        Waypoint(None, 0.0, dwell_s=RELEASE_S),
+        Waypoint((dx, dy, z + 0.15), 0.0, steps=4),
+    ]  # fmt: skip
+    return {"left": left, "right": []}
+
+
+PLANS = {"chess": chess, "markers": markers, "handover": handover, "knot": knot}
 
 
 def leaders(setup: Setup, plan: Plan, clock: Clock) -> dict[str, ScriptedLeader]:
