@@ -111,6 +111,19 @@ def test_bad_options_are_refused_with_a_reason() -> None:
     assert done.returncode == 2 and "expected scripted:NAME" in done.stderr
     done = sparkd("run", "--clock", "sim", "--duration", "1", "--leader", "scripted:nope.toml")
     assert done.returncode == 2 and "nope.toml: no such file" in done.stderr
+    done = sparkd("run", "--clock", "sim", "--duration", "1", "--record", "x", "--fps", "0")
+    assert (
+        done.returncode == 2 and "'0': a whole number of frames per second, 1 … 100" in done.stderr
+    )
+
+
+def test_a_recording_goes_on_only_in_a_dataset_of_its_own_settings(tmp_path: Path) -> None:
+    run = ("run", "--clock", "sim", "--duration", "3", "--control-socket", "off",
+           "--record", str(tmp_path))  # fmt: skip
+    assert sparkd(*run).returncode == 0
+    done = sparkd(*run, "--fps", "10")
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert f"--record {tmp_path}: {tmp_path} holds a dataset with other fps" in done.stderr
 
 
 def test_a_daemon_killed_mid_trial_leaves_it_for_the_next_to_append_as_incomplete(

@@ -62,6 +62,12 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--task", default=None, help="sim: a task on the bench (chess, markers, "
                      "handover, or a task file)")  # fmt: skip
     run.add_argument("--task-seed", type=int, default=0, help="sim: the task's random start")
+    run.add_argument("--record", type=Path, default=None, metavar="DIR",
+                     help="record episodes into this LeRobotDataset (v3.0) folder")  # fmt: skip
+    run.add_argument("--fps", type=_fps, default=30, metavar="1…100",
+                     help="--record: frames per second (default 30)")  # fmt: skip
+    run.add_argument("--record-task", default="teleoperation", metavar="TEXT",
+                     help="--record: the task of episodes that are no trial's")  # fmt: skip
     op = sub.add_parser("operator", help="the operator's bridge: local leaders to a remote robot")
     op.add_argument("--robot", required=True, help="the robot's URL (http[s]://host:port)")
     op.add_argument("--token-file", type=Path, default=None, help="the operator token")
@@ -123,6 +129,13 @@ def check(path: Path) -> str:
         f"{path}: ok — {setup.robot.name} with {setup.robot.tool.name}; arms {arms}; "
         f"control {setup.control.rate_hz:g} Hz, physics {1 / setup.scene.timestep_s:g} Hz"
     )
+
+
+def _fps(text: str) -> int:
+    """`--fps`: a whole number of frames per second, 1 … 100."""
+    if not text.isdigit() or not 1 <= int(text) <= 100:
+        raise argparse.ArgumentTypeError(f"{text!r}: a whole number of frames per second, 1 … 100")
+    return int(text)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -19,6 +19,7 @@ from sparkd.timing.clock import Clock, RealClock, SimClock
 from sparkd.trials.control_socket import default_path
 from sparkd.trials.trials_file import TrialsFile
 from sparkd.wiring.leaders import make_gloves, make_leaders
+from sparkd.wiring.recording import attach_recorder
 from sparkd.wiring.remote import camera, remote_side, remote_sources
 from sparkd.wiring.robot import build_sim, build_ur, for_mode, open_ur_arms
 from sparkd.wiring.trials import attach_control_socket, attach_task, attach_trials
@@ -81,6 +82,12 @@ async def run_daemon(args: argparse.Namespace) -> dict:
     trials = attach_trials(daemon, mode, file)
     if task is not None:
         attach_task(daemon, trials, task)
+    # Episodes are trials where trials are run (a trials file, a task on the bench), else
+    # stretches with an arm engaged.
+    by_trials = args.trials is not None or task is not None
+    recorder = None if args.record is None else attach_recorder(
+        daemon, args.record, args.fps, args.record_task, trials if by_trials else None
+    )  # fmt: skip
     if args.control_socket != "off":
         path = default_path() if args.control_socket is None else Path(args.control_socket)
         attach_control_socket(daemon, trials, path, _listening)
@@ -103,6 +110,8 @@ async def run_daemon(args: argparse.Namespace) -> dict:
     if remote is not None:
         result["remote"] = remote.report()
     result["trials"] = [t.model_dump() for t in trials.finished]
+    if recorder is not None:
+        result["recording"] = recorder.report()
     return result
 
 

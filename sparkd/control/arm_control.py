@@ -158,7 +158,10 @@ class ArmControl:
             mode=out.mode, reason=out.reason, protective_stops=self.guard.protective_stops,
             q_rad=state.q, tcp_pose=state.tcp_pose, wrench=state.wrench,
             blend_ratio=blend_ratio, leader_bad_samples=self.bad_samples,
-            homing=homing is not None,
+            homing=homing is not None, time_s=now_s, qd_rad_s=state.qd, qd_sent_rad_s=out.qd,
+            leader_q_rad=None if sample is None else sample.q,
+            leader_gripper=None if sample is None else sample.gripper,
+            pedal=sample is not None and sample.pedal,
         )  # fmt: skip
         return out
 

@@ -26,16 +26,20 @@ class Haptics:
         self.gloves = gloves
         self.period_s = 1.0 / params.rate_hz
         self.maps = {name: GloveMap(params) for name in gloves}
+        self.levels = {name: OFF for name in gloves}
+        """Each glove's six motor levels as last set (0 … 1, +x −x +y −y +z −z)."""
 
     def tick(self, now_s: float) -> None:
         for name, glove in self.gloves.items():
             control, glove_map = self.controls[name], self.maps[name]
             snap = control.snapshot
             if snap.engaged:
-                glove.set_levels(glove_map.step(snap.wrench, snap.tcp_pose, self.period_s))
+                levels = glove_map.step(snap.wrench, snap.tcp_pose, self.period_s)
             else:
                 glove_map.reset()
-                glove.set_levels(OFF)
+                levels = OFF
+            glove.set_levels(levels)
+            self.levels[name] = levels
 
     def off(self) -> None:
         """Every motor to zero (on shutdown)."""

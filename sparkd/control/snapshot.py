@@ -33,6 +33,19 @@ class ArmSnapshot:
     """Leader samples dropped as implausible since the start."""
     homing: bool = False
     """The arm follows the way home (`home`), not the operator's leader."""
+    time_s: float = 0.0
+    """The tick's time on the daemon's clock [s]."""
+    qd_rad_s: np.ndarray | None = None
+    """Measured joint speeds [rad/s]. Shape (6,); None before the first tick."""
+    qd_sent_rad_s: np.ndarray | None = None
+    """The joint speeds the guard sent [rad/s]. Shape (6,); None before the first tick."""
+    leader_q_rad: np.ndarray | None = None
+    """The leader's joint angles the tick followed, in follower joint space [rad]. Shape (6,);
+    None without a plausible sample."""
+    leader_gripper: float | None = None
+    """The leader's trigger, 0 released … 1 squeezed; None without a plausible sample."""
+    pedal: bool = False
+    """The leader's pedal was pressed."""
 
     @property
     def engaged(self) -> bool:

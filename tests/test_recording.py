@@ -1,0 +1,186 @@
+"""Recording (`sparkd.recording`): the LeRobotDataset v3.0 files as LeRobot's loader reads them
+(read back with pyarrow against the format in docs/recording.md), and episodes recorded through
+the daemon on the simulated clock, per engaged stretch and per trial, an aborted trial's
+discarded and a failing disk ending the recording while the arms go on."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from sparkd.recording.features import feature_info
+from sparkd.recording.lerobot_dataset import DatasetError, DatasetWriter
+from sparkd.setup.config import Setup
+from sparkd.setup.modes import Mode
+from sparkd.timing.clock import SimClock
+from sparkd.wiring.leaders import make_leaders
+from sparkd.wiring.recording import attach_recorder
+from sparkd.wiring.robot import build_sim
+from sparkd.wiring.trials import attach_trials
+
+FEATURES = {
+    "observation.state": {"dtype": "float32", "shape": [3], "names": ["a", "b", "c"]},
+    "observation.time_s": {"dtype": "float64", "shape": [1], "names": ["time_s"]},
+}
+
+
+def _episode(n: int, offset: float) -> dict[str, np.ndarray]:
+    k = np.arange(n, dtype=np.float64)
+    return {"observation.state": np.column_stack([k, -k, np.full(n, offset)]) + offset,
+            "observation.time_s": (1000.0 + k / 10)[:, None]}  # fmt: skip
+
+
+def _data(root: Path) -> dict[str, list]:  # type: ignore[type-arg]
+    files = sorted((root / "data").glob("*/*.parquet"))
+    tables = [pq.read_table(f).to_pydict() for f in files]
+    return {k: [v for t in tables for v in t[k]] for k in tables[0]}
+
+
+def test_episodes_are_written_as_lerobot_v3(tmp_path: Path) -> None:
+    writer = DatasetWriter(tmp_path, 10, FEATURES, "test_robot")
+    assert writer.add_episode(_episode(5, 0.0), "pick") == 0
+    assert writer.add_episode(_episode(3, 7.0), "place") == 1
+    info = json.loads((tmp_path / "meta/info.json").read_text())
+    assert info["codebase_version"] == "v3.0" and info["fps"] == 10
+    assert (info["total_episodes"], info["total_frames"], info["total_tasks"]) == (2, 8, 2)
+    assert info["splits"] == {"train": "0:2"} and info["video_path"] is None
+    assert info["data_path"] == "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+    assert info["features"]["index"] == {"dtype": "int64", "shape": [1], "names": None}
+    # The data: exactly the features as columns, vectors as fixed-size float32 lists, shape
+    # [1] as scalars; one global index, each episode's frames and time from 0.
+    schema = pq.read_schema(tmp_path / "data/chunk-000/file-001.parquet")
+    assert schema.names == [*FEATURES, "timestamp", "frame_index", "episode_index", "index",
+                            "task_index"]  # fmt: skip
+    assert str(schema.field("observation.state").type) == "fixed_size_list<element: float>[3]"
+    assert str(schema.field("observation.time_s").type) == "double"
+    assert str(schema.field("timestamp").type) == "float"
+    data = _data(tmp_path)
+    assert data["index"] == list(range(8))
+    assert data["frame_index"] == [0, 1, 2, 3, 4, 0, 1, 2]
+    assert data["episode_index"] == [0] * 5 + [1] * 3 and data["task_index"] == [0] * 5 + [1] * 3
+    assert np.allclose(data["timestamp"], np.array(data["frame_index"]) / 10)
+    assert data["observation.state"][6] == [8.0, 6.0, 14.0]
+    # Tasks: looked up by index through pandas' metadata, as LeRobot's reader does.
+    tasks = pq.read_table(tmp_path / "meta/tasks.parquet")
+    assert tasks.to_pydict() == {"task_index": [0, 1], "task": ["pick", "place"]}
+    assert json.loads(tasks.schema.metadata[b"pandas"])["index_columns"] == ["task"]
+    rows = pq.read_table(tmp_path / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    assert [(r["episode_index"], r["length"], r["tasks"]) for r in rows] == [
+        (0, 5, ["pick"]),
+        (1, 3, ["place"]),
+    ]
+    assert [(r["dataset_from_index"], r["dataset_to_index"]) for r in rows] == [(0, 5), (5, 8)]
+    assert [(r["data/chunk_index"], r["data/file_index"]) for r in rows] == [(0, 0), (0, 1)]
+    # The dataset's statistics are those of all its frames (mean and std pooled exactly).
+    stats = json.loads((tmp_path / "meta/stats.json").read_text())["observation.state"]
+    every = np.array(data["observation.state"], dtype=np.float64)
+    assert stats["count"] == [8]
+    assert np.allclose(stats["mean"], every.mean(0)) and np.allclose(stats["std"], every.std(0))
+    assert stats["min"] == every.min(0).tolist() and stats["max"] == every.max(0).tolist()
+    assert set(stats) == {"count", "min", "max", "mean", "std", "q01", "q10", "q50", "q90", "q99"}
+
+
+def test_a_folder_is_carried_on_only_with_its_own_settings_and_past_a_crash(
+    tmp_path: Path,
+) -> None:
+    DatasetWriter(tmp_path, 10, FEATURES, "r").add_episode(_episode(4, 0.0), "pick")
+    # A crash left the next episode's data file, but no metadata for it.
+    (tmp_path / "data/chunk-000/file-001.parquet").write_bytes(b"cut short")
+    again = DatasetWriter(tmp_path, 10, FEATURES, "r")
+    assert again.add_episode(_episode(2, 1.0), "pick") == 1
+    assert _data(tmp_path)["index"] == list(range(6))
+    assert json.loads((tmp_path / "meta/info.json").read_text())["total_tasks"] == 1
+    with pytest.raises(DatasetError, match="other fps"):
+        DatasetWriter(tmp_path, 30, FEATURES, "r")
+
+
+async def _run(setup: Setup, root: Path, by_trials: bool, until_s: float, script=None):  # type: ignore[no-untyped-def]
+    clock = SimClock()
+    daemon = build_sim(setup, clock, make_leaders("scripted:demo", setup, clock)[0])
+    trials = attach_trials(daemon, Mode.LOCAL, None)
+    recorder = attach_recorder(daemon, root, 30, "follow the demo", trials if by_trials else None)
+    daemon.start()
+    if script is not None:
+        await script(clock, trials, recorder, daemon)
+    await clock.run_until(until_s)
+    await daemon.shutdown()
+    return daemon, recorder
+
+
+async def test_an_engaged_stretch_is_an_episode_of_the_control_ticks(
+    setup: Setup, tmp_path: Path
+) -> None:
+    daemon, recorder = await _run(setup, tmp_path, by_trials=False, until_s=5.0)
+    assert recorder.report() | {"frames": 0} == {"episodes": 1, "discarded": 0, "frames": 0,
+                                                  "failure": None}  # fmt: skip
+    data = _data(tmp_path)
+    names = feature_info(("left", "right"))
+    assert json.loads((tmp_path / "meta/info.json").read_text())["features"]["action"] == (
+        names["action"] | {"dtype": "float32"}
+    )
+    state = np.array(data["observation.state"])
+    assert state.shape[1] == 14 and np.all(np.array(data["observation.engaged"]).max(1) == 1)
+    # From the first engaged tick to the end of the run, at 30 frames a second.
+    engaged = daemon.controls["left"].telemetry.engaged_s
+    assert abs(len(state) - 30 * engaged) <= 2
+    # The frames are the control ticks' own snapshots (on the 2 ms ticks), 1/30 s apart.
+    times = np.array(data["observation.time_s"])
+    assert np.allclose(times / 0.002, np.round(times / 0.002), atol=1e-6)
+    assert np.allclose(np.diff(times), 1 / 30, atol=0.002)
+    # The action is the leader's target, in follower joint space; the sent speed the guard's.
+    action = np.array(data["action"])
+    assert np.abs(action[:, :6] - state[:, :6]).max() < 0.2
+    assert np.abs(np.array(data["action.speed"])).max() > 0.1
+
+
+async def test_each_trial_is_an_episode_and_an_aborted_one_is_discarded(
+    setup: Setup, tmp_path: Path
+) -> None:
+    async def trials_of(clock: SimClock, trials, recorder, _daemon) -> None:  # type: ignore[no-untyped-def]
+        for task, outcome, at_s in (("a", "success", 2.0), ("b", "abort", 3.0),
+                                    ("c", "fail", 4.0), ("d", None, 5.0)):  # fmt: skip
+            trials.start(task, "ada")
+            await clock.run_until(at_s)
+            if outcome is not None:
+                trials.finish(outcome)
+
+    _, recorder = await _run(setup, tmp_path, True, 6.0, trials_of)
+    # "d" was running at the end: written as incomplete, its episode kept.
+    assert recorder.report()["episodes"] == 3 and recorder.report()["discarded"] == 1
+    tasks = pq.read_table(tmp_path / "meta/tasks.parquet").to_pydict()["task"]
+    rows = pq.read_table(tmp_path / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    assert tasks == ["a", "c", "d"] and [r["tasks"] for r in rows] == [["a"], ["c"], ["d"]]
+    assert [r["length"] for r in rows][:2] == [60, 30]  # 0 → 2 s and 3 → 4 s at 30 fps
+
+
+async def test_a_failing_disk_ends_the_recording_and_the_arms_go_on(
+    setup: Setup, tmp_path: Path
+) -> None:
+    async def blocked(clock: SimClock, trials, recorder, daemon) -> None:  # type: ignore[no-untyped-def]
+        trials.start("a")
+        await clock.run_until(1.5)
+        trials.finish("success")
+        await clock.run_until(1.6)
+        # The second episode's data file cannot be written: its place is taken.
+        (tmp_path / "data/chunk-000/file-001.parquet").mkdir()
+        trials.start("b")
+        await clock.run_until(3.0)
+        trials.finish("success")
+        await clock.run_until(3.1)  # the recorder's next frame ends the episode
+        assert await asyncio.to_thread(recorder.failed.wait, 30.0)
+        engaged = [c.telemetry.engaged_ticks for c in daemon.controls.values()]
+        await clock.run_until(4.0)
+        # The arms went on: engaged in every tick from then (3.1 s) to 4 s.
+        after = [c.telemetry.engaged_ticks for c in daemon.controls.values()]
+        assert [b - a for a, b in zip(engaged, after, strict=True)] == [450, 450]
+
+    _, recorder = await _run(setup, tmp_path, True, 5.0, blocked)
+    report = recorder.report()
+    assert report["episodes"] == 1 and "IsADirectoryError" in str(report["failure"])
+    info = json.loads((tmp_path / "meta/info.json").read_text())
+    assert info["total_episodes"] == 1  # the dataset up to the last whole episode
