@@ -29,22 +29,23 @@ def crossings(polygon: np.ndarray) -> list[tuple[float, float]]:
     a, b = polygon, np.roll(polygon, -1, axis=0)
     d = (b - a)[:, :2]
     m = len(polygon)
-    out = []
-    for i in range(m - 2):
-        js = np.arange(i + 2, m - 1 if i == 0 else m)  # neighbours share a node
-        e, w = d[js], a[js, :2] - a[i, :2]
-        den = d[i, 0] * e[:, 1] - d[i, 1] * e[:, 0]
-        ok = np.abs(den) > 1e-15
-        den = np.where(ok, den, 1.0)
-        u = (w[:, 0] * e[:, 1] - w[:, 1] * e[:, 0]) / den
-        v = (w[:, 0] * d[i, 1] - w[:, 1] * d[i, 0]) / den
-        for k in np.nonzero(ok & (u >= 0) & (u < 1) & (v >= 0) & (v < 1))[0]:
-            j = int(js[k])
-            zi = a[i, 2] + u[k] * (b[i, 2] - a[i, 2])
-            zj = a[j, 2] + v[k] * (b[j, 2] - a[j, 2])
-            here, there = i + float(u[k]), j + float(v[k])
-            out.append((here, there) if zi < zj else (there, here))
-    return out
+    i, j = np.triu_indices(m, k=2)
+    keep = ~((i == 0) & (j == m - 1))  # neighbours across the closure share a node
+    i, j = i[keep], j[keep]
+    w = a[j, :2] - a[i, :2]
+    den = d[i, 0] * d[j, 1] - d[i, 1] * d[j, 0]
+    ok = np.abs(den) > 1e-15
+    den = np.where(ok, den, 1.0)
+    u = (w[:, 0] * d[j, 1] - w[:, 1] * d[j, 0]) / den
+    v = (w[:, 0] * d[i, 1] - w[:, 1] * d[i, 0]) / den
+    hit = ok & (u >= 0) & (u < 1) & (v >= 0) & (v < 1)
+    i, j, u, v = i[hit], j[hit], u[hit], v[hit]
+    zi = a[i, 2] + u * (b[i, 2] - a[i, 2])
+    zj = a[j, 2] + v * (b[j, 2] - a[j, 2])
+    here, there = i + u, j + v
+    lower_first = zi < zj
+    return [(float(h), float(t)) if low else (float(t), float(h))
+            for h, t, low in zip(here, there, lower_first, strict=True)]  # fmt: skip
 
 
 def determinant(nodes: np.ndarray) -> int:
