@@ -124,6 +124,10 @@ def test_a_recording_goes_on_only_in_a_dataset_of_its_own_settings(tmp_path: Pat
     done = sparkd(*run, "--fps", "10")
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert f"--record {tmp_path}: {tmp_path} holds a dataset with other fps" in done.stderr
+    shown = sparkd("dataset", "show", str(tmp_path))
+    assert shown.returncode == 0 and "1 episodes" in shown.stdout, shown.stderr
+    done = sparkd("dataset", "show", str(tmp_path / "nothing"))
+    assert done.returncode == 2 and "no dataset (no meta/info.json)" in done.stderr
 
 
 def test_a_daemon_killed_mid_trial_leaves_it_for_the_next_to_append_as_incomplete(

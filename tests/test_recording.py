@@ -13,6 +13,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from sparkd.recording.dataset_view import DatasetView
 from sparkd.recording.features import feature_info
 from sparkd.recording.lerobot_dataset import DatasetError, DatasetWriter
 from sparkd.setup.config import Setup
@@ -136,6 +137,16 @@ async def test_an_engaged_stretch_is_an_episode_of_the_control_ticks(
     action = np.array(data["action"])
     assert np.abs(action[:, :6] - state[:, :6]).max() < 0.2
     assert np.abs(np.array(data["action.speed"])).max() > 0.1
+    # `sparkd dataset show`'s summary and figure read the same episode back.
+    view = DatasetView(tmp_path)
+    summary = view.summary(0)
+    assert (summary.frames, summary.engaged_share, summary.estop_frames) == (len(state), 1.0, 0)
+    assert summary.peak_speed_rad_s == pytest.approx(np.abs(data["observation.velocity"]).max())
+    assert "      0  follow the demo" in view.text()
+    view.plot(0, tmp_path / "episode.png")
+    assert (tmp_path / "episode.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(IndexError, match="episodes 0 … 0"):
+        view.frames(1)
 
 
 async def test_each_trial_is_an_episode_and_an_aborted_one_is_discarded(

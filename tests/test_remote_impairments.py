@@ -256,7 +256,6 @@ async def test_a_poor_link_drives_the_arm_and_a_blackout_stops_it_until_the_peda
         await until(tracked_long_enough, 2.0, "0.5 s of tracking")
         assert np.percentile(tracked.values()[done:], 99) < TRACKING_P99_BOUND_RAD
         # (b) A 2 s blackout: the samples go stale and the guard stops the arm.
-        late = remote.leaders.late
         relay.blackout(2.0)
         dark_at = daemon.clock.now()
         # (The guard eases off a late leader while still engaged, so the arm may come to rest
@@ -284,8 +283,9 @@ async def test_a_poor_link_drives_the_arm_and_a_blackout_stops_it_until_the_peda
         # Samples flow again, the pedal still down: the arm stays put, however long aiortc's
         # SCTP takes to drain what the blackout left (what comes late meanwhile is dropped).
         await until(still_until_steady, 10.0, "0.5 s of steady samples after the blackout")
-        # What the blackout held in the operator's SCTP queue came ~2 s late: dropped.
-        assert remote.leaders.late > late
+        # Whatever the blackout held in the operator's SCTP queue and let through late (some
+        # runs none: the leader channel is unordered, with no retransmits) was dropped, never
+        # applied: (c) below. Held-up messages dropped as late: the next test.
         # Only a release and a new press move it again, and one press is enough.
         await operator.press_until_engaged()
         await until(operator.following(lambda: speed(arm) > 0.1), 5.0, "the arm moves again")

@@ -101,6 +101,13 @@ def _parser() -> argparse.ArgumentParser:
     trial.add_argument("task", nargs="?", default=None, help="start: the task")
     trial.add_argument("--operator", default="", help="start: who operates")
     trial.add_argument("--control-socket", type=Path, default=None, help=SOCKET_HELP)
+    dataset = sub.add_parser("dataset", help="a recorded dataset (--record)")
+    dataset_sub = dataset.add_subparsers(dest="action", required=True)
+    show = dataset_sub.add_parser("show", help="its episodes, and a figure of one")
+    show.add_argument("root", type=Path, metavar="DIR", help="the dataset's folder")
+    show.add_argument("--episode", type=int, default=0, help="the episode of the figure")
+    show.add_argument("--plot", type=Path, default=None, metavar="PNG",
+                      help="write the episode's joint, force and M traces here")  # fmt: skip
     trials = sub.add_parser("trials", help="the trials files' report")
     trials_sub = trials.add_subparsers(dest="action", required=True)
     report = trials_sub.add_parser("report", help="time and e-stops per task and mode")
@@ -176,6 +183,10 @@ def main(argv: list[str] | None = None) -> int:
             from sparkd.cli.trial import run_trial
 
             return run_trial(args)
+        elif args.command == "dataset":
+            from sparkd.cli.dataset import show_dataset
+
+            print(show_dataset(args.root, args.episode, args.plot), end="")
         elif args.command == "trials":
             from sparkd.cli.trials import write_report
 
