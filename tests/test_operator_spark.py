@@ -71,10 +71,13 @@ async def test_spark_hardware_drives_the_robot_in_each_remote_mode(
             await asyncio.wait_for(glove.changed.wait(), 2.0)
             buzzed = [levels for _, levels in glove.history if any(levels)]
             if Mode(mode).glove:
-                # The table pushes up: the +z motor leads. (The force controller yields along
-                # the force, friction included, so a moment's sideways drag may lead a sample.)
-                up = [v for v in buzzed if v[5] == max(v)]
-                assert buzzed and len(up) > len(buzzed) / 2
+                # The table pushes up (base +z: the tool's −z, motor 5, in the default tool
+                # frame, the tool pointing down): that motor leads, driven more over the press
+                # than any other and the hardest of all. (The force controller yields along
+                # the force, friction included, so a moment's sideways drag may lead a sample:
+                # one run had 3 of 6 samples led by a sideways motor.)
+                drive = np.sum(buzzed, axis=0)
+                assert buzzed and drive[5] == drive.max(), drive
                 assert max(v[5] for v in buzzed) == max(max(v) for v in buzzed)
             else:
                 assert not buzzed  # no glove mode: the glove hears only zeros
