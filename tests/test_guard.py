@@ -329,10 +329,12 @@ guard_settings = st.fixed_dictionaries(
 def test_any_guard_setting_that_loads_keeps_every_output_within_the_limits(
     setup: Setup, values: dict, ticks
 ) -> None:
+    # Loaded as a setup loads it: the guard's own ranges, then the robot's joint speeds.
     try:
-        params = GuardParams.model_validate(values)
+        params = Setup.model_validate(setup.model_dump() | {"guard": values}).guard
     except ValidationError as e:
-        assert all("must be a finite number in" in err["msg"] for err in e.errors())
+        assert all("must be a finite number in" in err["msg"] or "joint's" in err["msg"]
+                   for err in e.errors()), e  # fmt: skip
         return
     assert all(math.isfinite(v) for v in params.speed_limit_rad_s)
     guard = ArmGuard(params, setup.robot, floor_z_m=-params.tcp_floor_below_table_m,

@@ -22,6 +22,7 @@ from sparkd.control.signals import recover_on_signal
 from sparkd.setup.config import Setup, with_follower
 from sparkd.timing.clock import RealClock
 from sparkd.wiring.robot import build_ur, open_ur_arms
+from tests.support import realtime
 from tests.support.leaders import FootLeader
 from tests.support.ur import link_params, until, ur_controllers
 
@@ -142,6 +143,8 @@ def test_sparkd_runs_two_emulated_ur5e_arms_end_to_end(tmp_path: Path) -> None:
     assert done.returncode == 0, done.stderr
     result = json.loads(report.read_text())
     assert result["backend"] == "ur", done.stderr
+    # Its own deadline record, for the judge of a failure (tests/support/realtime.py).
+    realtime.record(result["overruns"] / (result["ticks"] + result["overruns"]))
     for arm in result["arms"].values():
         # Engaged through the soft start and followed the demo within a few centirad; the
         # link's extra 2–4 ms of delay shows as a larger tracking error than in the sim.

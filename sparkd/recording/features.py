@@ -17,11 +17,13 @@ MOTORS = ("+x", "-x", "+y", "-y", "+z", "-z")
 
 @dataclass(frozen=True, slots=True)
 class Feature:
-    """One feature: its LeRobot name, the names of its entries per arm, and its dtype."""
+    """One feature: its LeRobot name, the names of its entries per arm (or, `shared`, once
+    for the bench), and its dtype."""
 
     name: str
-    per_arm: tuple[str, ...]
+    entries: tuple[str, ...]
     dtype: str = "float32"
+    shared: bool = False
 
 
 FEATURES = (
@@ -33,7 +35,7 @@ FEATURES = (
     Feature("observation.engaged", ("engaged",)),
     Feature("observation.pedal", ("pedal",)),
     Feature("observation.estop", ("protective_stop",)),
-    Feature("observation.time_s", ("time_s",), "float64"),
+    Feature("observation.time_s", ("time_s",), "float64", shared=True),  # one clock
     Feature("action", (*JOINTS, "gripper")),
     Feature("action.speed", JOINTS),
 )
@@ -44,9 +46,7 @@ def feature_info(arms: tuple[str, ...]) -> dict[str, dict[str, object]]:
     """The features as LeRobot's info.json lists them, for `arms` in mount order."""
     out: dict[str, dict[str, object]] = {}
     for f in FEATURES:
-        names = [f"{arm}.{entry}" for arm in arms for entry in f.per_arm]
-        if f.name == "observation.time_s":
-            names = ["time_s"]  # one clock for both arms
+        names = list(f.entries) if f.shared else [f"{a}.{e}" for a in arms for e in f.entries]
         out[f.name] = {"dtype": f.dtype, "shape": [len(names)], "names": names}
     return out
 

@@ -23,7 +23,8 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, slots=True)
 class Episode:
-    frames: dict[str, np.ndarray]
+    frames: list[dict[str, np.ndarray]]
+    """One dict per frame, as sampled; the writer thread stacks them into columns."""
     task: str
 
 
@@ -94,22 +95,22 @@ class Recorder:
         frames, self._frames = self._frames, []
         assert self._episode is not None
         key, task = self._episode
-        aborted = self.trials is not None and any(
-            t.id == key and t.outcome == "abort" for t in self.trials.finished[-3:]
-        )
-        if aborted:
+        finished = [] if self.trials is None else self.trials.finished
+        record = next((t for t in reversed(finished) if t.id == key), None)
+        if record is not None and record.outcome == "abort":
             self.discarded += 1
             log.warning("recording: trial %s aborted, its episode discarded", key)
         elif frames:
-            columns = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
-            self._queue.put(Episode(columns, task))
+            self._queue.put(Episode(frames, task))
 
     def _write(self) -> None:
         while (episode := self._queue.get()) is not None:
             if self.failure is not None:
                 continue
+            frames = episode.frames
+            columns = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
             try:
-                index = self.writer.add_episode(episode.frames, episode.task)
+                index = self.writer.add_episode(columns, episode.task)
             except Exception as e:  # any failure ends the recording, never the arms
                 self.failure = e
                 self.failed.set()
@@ -118,5 +119,4 @@ class Recorder:
                           type(e).__name__, e, len(self.writer.episodes))  # fmt: skip
                 continue
             self.written += 1
-            n = len(next(iter(episode.frames.values())))
-            log.info("recording: episode %d (%s), %d frames", index, episode.task, n)
+            log.info("recording: episode %d (%s), %d frames", index, episode.task, len(frames))

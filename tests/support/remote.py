@@ -13,6 +13,7 @@ from sparkd.setup.modes import Mode
 from sparkd.setup.remote_params import RemoteParams
 from sparkd.testing.simulated_robot import simulated_robot
 from sparkd.trials.trials_file import TrialsFile
+from tests.support import realtime
 
 AT_REST_RAD_S = 0.01
 """Slower than this on every joint counts as at rest (0.6°/s; the servo's tail is slower)."""
@@ -31,6 +32,7 @@ async def remote_daemon(
     robot = simulated_robot(setup, Mode(mode), None, haptics_period_s=0.02, status_period_s=0.05,
                             trials_file=file)  # fmt: skip
     async with robot as (daemon, remote):
+        realtime.watch(daemon.control_loop)  # the test's own record, if it fails
         yield daemon, remote
 
 
