@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 DURATION ?=
 
-.PHONY: install demo demo-local test test-unit test-thorough bench fuzz estops lint
+.PHONY: install lerobot demo demo-local test test-unit test-thorough bench fuzz estops lint
 
 # The CPU build of torch first, from a named source: a plain `torch` requirement would pull a
 # multi-GB CUDA build. A wheel directory on this machine if it has one, else PyTorch's CPU index.
@@ -20,6 +20,19 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# LeRobot's own dataset reader, for the tests that open a recording with it: lerobot 0.4.4 (the
+# newest for Python 3.11) without its dependencies (they would pull a CUDA torch and its training
+# stack), torchvision and torchcodec at the versions that work beside the CPU torch, then what
+# its dataset code imports, each pinned so that pip keeps torch. Recipe: docs/recording.md.
+LEROBOT_STAMP := $(VENV)/.lerobot-stamp
+$(LEROBOT_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet --no-deps lerobot==0.4.4 torchvision==0.28.0 torchcodec==0.13.0
+	$(PY) -m pip install --quiet torch==2.13.0 "datasets>=4,<5" "huggingface-hub>=0.34.2,<0.36" \
+		"accelerate>=1.10,<2" "packaging>=24.2,<26" pillow
+	touch $(LEROBOT_STAMP)
+
+lerobot: $(LEROBOT_STAMP)
+
 # The simulated robot in remote-fgc with the chess task on the table: open the printed URL, take
 # the operator role, drive the arms with the page's virtual leader and run trials from its panel.
 demo: system-demo install
@@ -32,17 +45,17 @@ demo-local: system-demo install
 		$(if $(DURATION),--duration $(DURATION))
 
 # The lint first (`make lint`), then the whole suite.
-test: system-test install lint
+test: system-test install lerobot lint
 	$(VENV)/bin/pytest -q -rs
 
-# The fast inner loop: no browser, TURN server, emulated UR controllers, gcc, slow or
+# The fast inner loop: no browser, TURN server, emulated UR controllers, gcc, LeRobot, slow or
 # real-time tests (so only the demo's system packages: Mesa's EGL for the scene camera).
 test-unit: system-demo install
-	$(VENV)/bin/pytest -q -m "not browser and not turn and not ur and not firmware and not slow and not realtime"
+	$(VENV)/bin/pytest -q -m "not browser and not turn and not ur and not firmware and not slow and not realtime and not lerobot"
 
 # Every property test with ten times its examples (tests/support/examples.py): several times
 # as long as `make test`.
-test-thorough: system-test install lint
+test-thorough: system-test install lerobot lint
 	HYPOTHESIS_PROFILE=thorough $(VENV)/bin/pytest -q -rs
 
 # Debian packages the job needs (scripts/system-packages): installed as root, else named.

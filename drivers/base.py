@@ -172,6 +172,10 @@ class Camera(Protocol):
         """The newest frame captured after `after_s`, waiting for one if there is none yet."""
         ...
 
+    def latest(self) -> CameraFrame | None:
+        """The newest frame now, None before the first (a recording's sample: no waiting)."""
+        ...
+
     async def run(self) -> None:
         """Capture until cancelled (the daemon runs it as a service)."""
         ...

@@ -37,6 +37,10 @@ _COUPLING_H_M = 0.02
 """Height of the coupling between the flange and the palm [m]."""
 _FINGER_HALF_M = (0.011, 0.006)
 """Half width (flange x) and half thickness (flange y) of a finger [m]."""
+_WRIST_CAMERA_OUT_M = 0.02
+"""How far the wrist camera stands out from the palm's side [m]."""
+_WRIST_CAMERA_PAST_TCP_M = 0.08
+"""The point on the tool axis, past the TCP, the wrist camera looks at [m]."""
 _FINGERTIP_PAST_TCP_M = 0.01
 """How far the fingertips reach past the TCP [m]; the TCP lies between the finger pads."""
 
@@ -61,6 +65,7 @@ class ArmNames:
     tcp_site: str
     force_sensor: str
     torque_sensor: str
+    wrist_camera: str
 
     @classmethod
     def of(cls, prefix: str, robot: RobotModel) -> ArmNames:
@@ -78,6 +83,7 @@ class ArmNames:
             tcp_site=f"{prefix}tcp",
             force_sensor=f"{prefix}flange_force",
             torque_sensor=f"{prefix}flange_torque",
+            wrist_camera=f"{prefix}wrist",
         )
 
 
@@ -86,6 +92,16 @@ def fmt(values: float | Iterable[float]) -> str:
     if isinstance(values, int | float):
         return repr(float(values))
     return " ".join(repr(float(v)) for v in values)
+
+
+def look_at(pos: Sequence[float], target: Sequence[float], up: Sequence[float]) -> np.ndarray:
+    """MJCF camera `xyaxes` for a camera at `pos` looking at `target`, `up` (in the parent's
+    frame) towards the picture's top."""
+    forward = np.subtract(target, pos, dtype=float)
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, up)
+    right /= np.linalg.norm(right)
+    return np.concatenate([right, np.cross(right, forward)])
 
 
 def quat_x(angle_rad: float) -> tuple[float, float, float, float]:
@@ -292,6 +308,13 @@ def _gripper(
         size="0.008",
         rgba="0 1 0 1",
     )
+
+    # The wrist camera: on the palm's side, looking past the fingertips, the palm's far side
+    # at the picture's top (as a camera clamped to a 2F-85's coupling sees the grasp).
+    camera_pos = (0.0, -(_PALM_HALF_M[1] + _WRIST_CAMERA_OUT_M), palm_z)
+    target = (0.0, 0.0, tool.tcp_offset_m + _WRIST_CAMERA_PAST_TCP_M)
+    _sub(body, "camera", name=names.wrist_camera, pos=fmt(camera_pos), fovy="75",
+         xyaxes=fmt(look_at(camera_pos, target, (0.0, 1.0, 0.0))))  # fmt: skip
 
     finger_top = length
     finger_bottom = tool.tcp_offset_m + _FINGERTIP_PAST_TCP_M

@@ -4,13 +4,11 @@ pieces, markers), a knotted rope, the squares marked on the table and a box."""
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
-from collections.abc import Sequence
 
 import mujoco
-import numpy as np
 
 from controllers.robot_model import RobotModel
-from sim.mjcf import arm_mjcf, fmt
+from sim.mjcf import arm_mjcf, fmt, look_at
 from sim.rope import add_rope, centre_line
 from sim.scene_spec import Container, Prop, SceneSpec
 
@@ -111,7 +109,7 @@ def scene_xml(robot: RobotModel, scene: SceneSpec) -> str:
         "camera",
         name="front",
         pos=fmt(FRONT_CAMERA_POS_M),
-        xyaxes=fmt(_look_at(FRONT_CAMERA_POS_M, FRONT_CAMERA_TARGET_M)),
+        xyaxes=fmt(look_at(FRONT_CAMERA_POS_M, FRONT_CAMERA_TARGET_M, (0.0, 0.0, 1.0))),
         fovy="60",
     )
     for i, prop in enumerate(scene.props):
@@ -191,12 +189,3 @@ def _container(world: ET.Element, name: str, box: Container, top_z_m: float,
     for part, (size, pos) in parts.items():
         ET.SubElement(body, "geom", name=f"{name}_{part}", type="box", size=fmt(size),
                       pos=fmt(pos), rgba="0.35 0.35 0.4 1", **geom)  # fmt: skip
-
-
-def _look_at(pos: Sequence[float], target: Sequence[float]) -> np.ndarray:
-    """MJCF camera `xyaxes` for a camera at `pos` looking at `target` with world z up."""
-    forward = np.subtract(target, pos, dtype=float)
-    forward /= np.linalg.norm(forward)
-    right = np.cross(forward, (0.0, 0.0, 1.0))
-    right /= np.linalg.norm(right)
-    return np.concatenate([right, np.cross(right, forward)])

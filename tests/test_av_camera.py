@@ -16,7 +16,7 @@ LIVE = "testsrc2=size=320x240:rate=30,realtime"
 """A 30 fps source paced at real time, like a camera."""
 
 
-async def test_frames_arrive_scaled_stamped_and_fresh() -> None:
+async def test_frames_arrive_scaled_clean_and_fresh() -> None:
     camera = AvCamera(LIVE, "lavfi", {}, (640, 480))
     task = asyncio.create_task(camera.run())
     try:
@@ -27,7 +27,8 @@ async def test_frames_arrive_scaled_stamped_and_fresh() -> None:
         with contextlib.suppress(asyncio.CancelledError):
             await task
     assert first.image.shape == (480, 640, 3) and first.image[:200].std() > 10
-    assert frame_stamp.read(later.image) == frame_stamp.stamp_us(later.captured_s)
+    # As captured: the capture-time stamp is drawn by a video encoder on its own copy.
+    assert frame_stamp.read(later.image) is None and camera.latest() is not None
     assert later.captured_s > first.captured_s + 0.2
     assert camera.frames >= 7  # 30 fps for over 0.2 s
 

@@ -14,7 +14,9 @@ from aiortc.codecs.vpx import Vp8Decoder, vp8_depayload
 from aiortc.jitterbuffer import JitterFrame
 from aiortc.mediastreams import MediaStreamError
 
+from drivers.base import CameraFrame
 from drivers.camera.test_pattern import TestPatternCamera
+from drivers.wire import frame_stamp
 from sparkd.remote import aiortc_patches
 from sparkd.remote.encoder_process import EncoderError, EncoderProcess
 from sparkd.remote.video_track import CameraTrack, EncodedFrame, PrePacked
@@ -25,13 +27,15 @@ FPS = 30
 TICK = 90_000 // FPS
 
 
-def scene(i: int) -> np.ndarray:
-    """A textured picture panning a pixel a frame: what an encoder can fit into a bitrate."""
+def scene(i: int, size: tuple[int, int] = (320, 240)) -> CameraFrame:
+    """A textured picture panning a pixel a frame (what an encoder can fit into a bitrate),
+    captured at frame `i`'s time."""
+    width, height = size
     rng = np.random.default_rng(i)
-    x = np.arange(320) + i
+    x = np.arange(width) + i
     bars = 127 + 100 * np.sin(x / 7.0)[np.newaxis, :, np.newaxis]
-    image = bars + rng.normal(0, 3, (240, 320, 3))
-    return image.clip(0, 255).astype(np.uint8)
+    image = bars + rng.normal(0, 3, (height, width, 3))
+    return CameraFrame(image.clip(0, 255).astype(np.uint8), 1000.0 + i / FPS)
 
 
 @pytest.fixture
@@ -58,6 +62,21 @@ async def test_frames_come_back_decodable_with_keyframes_on_the_clock_and_when_a
         sizes.append((frame.width, frame.height))
     assert keys == [0, 10, 40]  # the first, the one asked for, then a second after it
     assert set(sizes) == {(320, 240)}
+
+
+async def test_the_encoder_stamps_its_copy_with_the_capture_time_and_leaves_the_frame_clean(
+    encoder: EncoderProcess,
+) -> None:
+    # The camera's frame is what a recording stores: the stamp is the video's alone.
+    frame = scene(3, (640, 480))
+    before = frame.image.copy()
+    encoded = await encoder.encode(frame, 0, keyframe=True, bitrate=0)
+    assert np.array_equal(frame.image, before)
+    data = b"".join(vp8_depayload(p) for p in encoded.payloads)
+    (decoded,) = Vp8Decoder().decode(JitterFrame(data, encoded.timestamp))
+    assert frame_stamp.read(decoded.to_ndarray(format="rgb24")) == frame_stamp.stamp_us(
+        frame.captured_s
+    )
 
 
 async def test_the_receivers_bitrate_reaches_the_encoder(encoder: EncoderProcess) -> None:

@@ -54,10 +54,10 @@ async def _video_peer(url: str, token: str | None):
 
 
 async def test_nearly_every_haptics_message_reaches_a_peer_beside_the_video(setup: Setup) -> None:
-    remote = setup.remote.model_copy(update={"port": 0, "video_size": (640, 480)})
+    remote = setup.remote.model_copy(update={"port": 0})
     setup = setup.model_copy(update={"remote": remote})
     camera = TestPatternCamera(640, 480, 30.0)
-    robot = simulated_robot(setup, Mode.REMOTE_BASIC, camera, haptics_period_s=0.01)
+    robot = simulated_robot(setup, Mode.REMOTE_BASIC, {"front": camera}, haptics_period_s=0.01)
     async with robot as (daemon, side):
         token = side.signalling.tokens[Role.OPERATOR]
         async with _video_peer(side.signalling.url, token) as (_, seqs):

@@ -1,14 +1,19 @@
-"""Recording (`sparkd.recording`): the LeRobotDataset v3.0 files as LeRobot's loader reads them
-(read back with pyarrow against the format in docs/recording.md), and episodes recorded through
-the daemon on the simulated clock, per engaged stretch and per trial, an aborted trial's
-discarded and a failing disk ending the recording while the arms go on."""
+"""Recording (`sparkd.recording`): the LeRobotDataset v3.0 files (read back with pyarrow against
+the format in docs/recording.md, and with LeRobot's own loader), and episodes recorded through
+the daemon on the simulated clock, per engaged stretch and per trial, with a video per camera
+of one picture per frame, an aborted trial's discarded, a failing disk or a killed video writer
+ending the recording while the arms go on."""
 
 from __future__ import annotations
 
 import asyncio
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
+import av
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -23,7 +28,11 @@ from sparkd.wiring.leaders import make_leaders
 from sparkd.wiring.recording import attach_recorder
 from sparkd.wiring.robot import build_sim
 from sparkd.wiring.trials import attach_trials
+from tests.support.cameras import CountingCamera
+from tests.support.recorder import Recorder as TickRecorder
+from tests.support.video import frame_number
 
+REPO = Path(__file__).resolve().parent.parent
 FEATURES = {
     "observation.state": {"dtype": "float32", "shape": [3], "names": ["a", "b", "c"]},
     "observation.time_s": {"dtype": "float64", "shape": [1], "names": ["time_s"]},
@@ -100,11 +109,17 @@ def test_a_folder_is_carried_on_only_with_its_own_settings_and_past_a_crash(
         DatasetWriter(tmp_path, 30, FEATURES, "r")
 
 
-async def _run(setup: Setup, root: Path, by_trials: bool, until_s: float, script=None):  # type: ignore[no-untyped-def]
+async def _run(setup: Setup, root: Path, by_trials: bool, until_s: float, script=None,  # type: ignore[no-untyped-def]
+               cameras: dict[str, tuple[int, int]] | None = None):  # fmt: skip
+    """The daemon on the simulated clock with the demo leader, recording into `root` with a
+    `CountingCamera` of each of `cameras`' sizes, until `until_s` (`script` drives it first)."""
     clock = SimClock()
     daemon = build_sim(setup, clock, make_leaders("scripted:demo", setup, clock)[0])
     trials = attach_trials(daemon, Mode.LOCAL, None)
-    recorder = attach_recorder(daemon, root, 30, "follow the demo", trials if by_trials else None)
+    sizes = cameras or {}
+    counting = {n: CountingCamera(*s) for n, s in sizes.items()}
+    recorder = attach_recorder(daemon, root, 30, "follow the demo", trials if by_trials else None,
+                               counting, sizes)  # fmt: skip
     daemon.start()
     if script is not None:
         await script(clock, trials, recorder, daemon)
@@ -118,9 +133,9 @@ async def test_an_engaged_stretch_is_an_episode_of_the_control_ticks(
 ) -> None:
     daemon, recorder = await _run(setup, tmp_path, by_trials=False, until_s=5.0)
     assert recorder.report() | {"frames": 0} == {"episodes": 1, "discarded": 0, "frames": 0,
-                                                  "failure": None}  # fmt: skip
+                                                  "frames_dropped": 0, "failure": None}  # fmt: skip
     data = _data(tmp_path)
-    names = feature_info(("left", "right"))
+    names = feature_info(("left", "right"), {}, 30)
     assert json.loads((tmp_path / "meta/info.json").read_text())["features"]["action"] == (
         names["action"] | {"dtype": "float32"}
     )
@@ -195,3 +210,130 @@ async def test_a_failing_disk_ends_the_recording_and_the_arms_go_on(
     assert report["episodes"] == 1 and "IsADirectoryError" in str(report["failure"])
     info = json.loads((tmp_path / "meta/info.json").read_text())
     assert info["total_episodes"] == 1  # the dataset up to the last whole episode
+
+
+async def test_each_camera_is_a_video_of_one_picture_per_frame(
+    setup: Setup, tmp_path: Path
+) -> None:
+    cameras = {"front": (640, 480), "left_wrist": (320, 240)}
+
+    async def trials_of(clock: SimClock, trials, recorder, _daemon) -> None:  # type: ignore[no-untyped-def]
+        for task, outcome, at_s in (("a", "success", 1.0), ("b", "abort", 1.5),
+                                    ("c", "success", 2.5)):  # fmt: skip
+            trials.start(task)
+            await clock.run_until(at_s)
+            trials.finish(outcome)
+
+    _, recorder = await _run(setup, tmp_path, True, 3.0, trials_of, cameras)
+    assert recorder.report()["frames_dropped"] == 0
+    info = json.loads((tmp_path / "meta/info.json").read_text())
+    assert info["video_path"] == (
+        "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
+    )
+    front = info["features"]["observation.images.front"]
+    assert front["dtype"] == "video" and front["shape"] == [480, 640, 3]
+    assert front["info"]["video.fps"] == 30 and front["info"]["video.codec"] == "h264"
+    rows = pq.read_table(tmp_path / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    assert [r["length"] for r in rows] == [30, 30]  # "b" was aborted: no episode, no video
+    taken = 0  # pictures each camera gave: one per frame of every episode, the aborted one's too
+    for episode, length in zip((0, 1), (30, 30), strict=True):
+        for name, (width, height) in cameras.items():
+            key = f"observation.images.{name}"
+            row = rows[episode]
+            assert (row[f"videos/{key}/from_timestamp"], row[f"videos/{key}/to_timestamp"]) == (
+                0.0, length / 30)  # fmt: skip
+            path = tmp_path / f"videos/{key}/chunk-000/file-{episode:03d}.mp4"
+            with av.open(str(path)) as video:
+                stream = video.streams.video[0]
+                frames = list(video.decode(stream))
+                assert stream.average_rate == 30 and stream.codec_context.name == "h264"
+                times = [float(f.pts * stream.time_base) for f in frames]
+            assert (frames[0].width, frames[0].height) == (width, height)
+            assert np.allclose(times, np.arange(length) / 30)  # frame i at i / fps
+            # Each frame is the picture taken for it, none repeated, none skipped.
+            first = taken + (15 if episode == 1 else 0)  # after the 15 frames of "b"
+            numbers = [frame_number(f.to_ndarray(format="rgb24")) for f in frames]
+            assert numbers == list(range(first, first + length)), numbers
+        taken = first + length
+    stats = json.loads((tmp_path / "meta/stats.json").read_text())["observation.images.front"]
+    assert np.array(stats["mean"]).shape == (3, 1, 1) and np.min(stats["min"]) >= 0
+    assert np.max(stats["max"]) <= 1 and stats["count"][0] > 0
+    # No temporary video is left behind: the aborted episode's went with it.
+    assert sorted(p.name for p in (tmp_path / "videos").rglob("*.mp4")) == [
+        "file-000.mp4", "file-000.mp4", "file-001.mp4", "file-001.mp4"]  # fmt: skip
+
+
+def _read_with_lerobot(root: Path, frames: list[int], tmp_path: Path) -> dict:  # type: ignore[type-arg]
+    """What LeRobot's own `LeRobotDataset` reads of `root` (`tests.support.lerobot_reader`, in
+    a process of its own, its Hugging Face cache in `tmp_path` and off the network)."""
+    env = os.environ | {"HF_HOME": str(tmp_path / "hf"), "HF_HUB_OFFLINE": "1"}
+    done = subprocess.run(
+        [sys.executable, "-m", "tests.support.lerobot_reader", str(root), *map(str, frames)],
+        capture_output=True, text=True, env=env, cwd=REPO, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout)
+
+
+@pytest.mark.lerobot
+async def test_lerobots_own_loader_reads_the_episodes_videos_and_the_leaders_actions(
+    setup: Setup, tmp_path: Path
+) -> None:
+    root = tmp_path / "dataset"
+    ticks: list[TickRecorder] = []
+
+    async def two_trials(clock: SimClock, trials, recorder, daemon) -> None:  # type: ignore[no-untyped-def]
+        ticks.append(TickRecorder(daemon))
+        for task, at_s in (("pick-king", 1.0), ("place-rook", 2.0)):
+            trials.start(task)
+            await clock.run_until(at_s)
+            trials.finish("success")
+
+    await _run(setup, root, True, 2.5, two_trials, {"front": (320, 240)})
+    read = _read_with_lerobot(root, [0, 29, 30, 59], tmp_path)
+    assert (read["episodes"], read["frames"], read["fps"]) == (2, 60, 30)
+    assert read["cameras"] == ["observation.images.front"]
+    assert {"action", "action.speed", "observation.state", "observation.wrench"} <= set(
+        read["features"])  # fmt: skip
+    data = _data(root)
+    for sample in read["samples"]:
+        index = sample["index"]
+        assert sample["episode"] == index // 30 and sample["timestamp"] == pytest.approx(
+            (index % 30) / 30)  # fmt: skip
+        assert sample["task"] == ("pick-king", "place-rook")[index // 30]
+        # The picture LeRobot decodes for a frame is the one the recording took for it.
+        assert sample["shapes"] == {"observation.images.front": [3, 240, 320]}
+        assert sample["numbers"] == {"observation.images.front": index}
+        # Its action is the leader's target that frame's control tick took, per arm.
+        tick_s = data["observation.time_s"][index]
+        sent = np.concatenate([ticks[0].targets[arm][tick_s] for arm in ("left", "right")])
+        assert np.allclose(sample["action"], sent, atol=1e-6)
+
+
+@pytest.mark.lerobot
+async def test_a_writer_killed_mid_episode_leaves_the_episodes_before_it_to_lerobot(
+    setup: Setup, tmp_path: Path
+) -> None:
+    root = tmp_path / "dataset"
+
+    async def killed(clock: SimClock, trials, recorder, daemon) -> None:  # type: ignore[no-untyped-def]
+        trials.start("first")
+        await clock.run_until(1.0)
+        trials.finish("success")
+        trials.start("second")
+        await clock.run_until(1.5)
+        # The simulated clock outruns the encoder: the first episode is on disk only later.
+        assert await asyncio.to_thread(recorder.wait_written, 1, 30.0)
+        _, stream = recorder.cameras["front"]
+        stream._process.kill()  # the video writer dies mid-episode
+        await clock.run_until(2.0)
+        trials.finish("success")
+        await clock.run_until(2.1)  # the recorder's next frame ends the episode
+        assert await asyncio.to_thread(recorder.failed.wait, 30.0)
+
+    _, recorder = await _run(setup, root, True, 2.5, killed, {"front": (320, 240)})
+    report = recorder.report()
+    assert report["episodes"] == 1 and "video encoder went away" in str(report["failure"])
+    read = _read_with_lerobot(root, [0, 29], tmp_path)
+    assert (read["episodes"], read["frames"]) == (1, 30)
+    assert [s["numbers"]["observation.images.front"] for s in read["samples"]] == [0, 29]

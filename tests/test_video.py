@@ -17,18 +17,14 @@ from drivers.remote.leader import RemoteLeaders
 from drivers.wire import frame_stamp
 from sim.scene_camera import SceneCamera
 from sim.world import World
-from sparkd.remote.peer_session import Role
+from sparkd.remote.peer_client import negotiate
+from sparkd.remote.peer_session import Role, open_channels, peer_connection
 from sparkd.remote.signalling import Signalling
 from sparkd.setup.config import Setup
 from sparkd.setup.remote_params import RemoteParams
 from sparkd.timing.clock import RealClock
 from tests.support.peers import connect
-
-
-def frame_number(image: np.ndarray, size: int) -> int:
-    """The counter the test pattern draws as white squares, one per bit."""
-    bits = [image[size // 2, bit * size + size // 2].mean() > 128 for bit in range(16)]
-    return sum(1 << i for i, on in enumerate(bits) if on)
+from tests.support.video import frame_number
 
 
 @pytest.mark.parametrize("codec", ["VP8", "H264"])
@@ -36,7 +32,8 @@ async def test_a_peer_receives_advancing_fresh_frames(codec: str) -> None:
     camera = TestPatternCamera(640, 480, 30.0)
     drawing = asyncio.create_task(camera.run())
     params = RemoteParams(port=0, codec=codec)  # type: ignore[arg-type]
-    signalling = Signalling(params, RealClock(), RemoteLeaders(RealClock()), camera=camera)
+    signalling = Signalling(params, RealClock(), RemoteLeaders(RealClock()),
+                            cameras={"front": camera})  # fmt: skip
     await signalling.start()
     try:
         tracks: list = []
@@ -51,7 +48,7 @@ async def test_a_peer_receives_advancing_fresh_frames(codec: str) -> None:
             stamp = frame_stamp.read(image)
             assert stamp is not None  # the capture time survived the codec
             ages.append(frame_stamp.age_s(stamp, now))
-            numbers.append(frame_number(image, 480 // 12))
+            numbers.append(frame_number(image))
         session = next(iter(signalling.sessions))
         answer = session.pc.localDescription.sdp
         await pc.close()
@@ -60,13 +57,62 @@ async def test_a_peer_receives_advancing_fresh_frames(codec: str) -> None:
         drawing.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await drawing
-    assert session.video is not None and session.video.sent >= 30
+    assert session.video["front"].sent >= 30
     # The counter advances (a repeated number is a frame sent twice or decoded twice).
     assert all(b > a for a, b in itertools.pairwise(numbers)), numbers
     # Capture to decoded on this host; the first frames wait for the keyframe and the link.
     assert float(np.median(ages[5:])) < 0.1, ages
     other = {"VP8": "H264", "H264": "VP8"}[codec]
     assert f" {codec}/90000" in answer and f" {other}/90000" not in answer  # only the one offered
+
+
+async def test_a_peer_gets_a_camera_per_video_section_in_order_and_their_names() -> None:
+    cameras = {"front": TestPatternCamera(640, 480, 30.0),
+               "left_wrist": TestPatternCamera(320, 240, 30.0)}  # fmt: skip
+    drawing = [asyncio.create_task(c.run()) for c in cameras.values()]
+    params = RemoteParams(port=0)
+    signalling = Signalling(params, RealClock(), RemoteLeaders(RealClock()), cameras=cameras)
+    await signalling.start()
+    pc = peer_connection(params)
+    open_channels(pc)
+    try:
+        # Three views asked for, two cameras: the third section stays without video.
+        views = [pc.addTransceiver("video", direction="recvonly") for _ in range(3)]
+        answer = await negotiate(pc, signalling.url, "viewer", signalling.tokens[Role.VIEWER])
+        assert answer["cameras"] == ["front", "left_wrist"]
+        sizes = []
+        for view in views[:2]:
+            frame = await asyncio.wait_for(view.receiver.track.recv(), 10.0)
+            sizes.append((frame.width, frame.height))
+        assert sizes == [(640, 480), (320, 240)]
+        assert [v.currentDirection for v in views] == ["recvonly", "recvonly", "inactive"]
+    finally:
+        await pc.close()
+        await signalling.close()
+        for task in drawing:
+            task.cancel()
+        await asyncio.gather(*drawing, return_exceptions=True)
+
+
+async def test_the_wrist_camera_moves_with_its_gripper(setup: Setup) -> None:
+    world = World(setup.robot, setup.scene)
+    mujoco.mj_forward(world.model, world.data)
+    camera = SceneCamera(setup.robot, setup.scene, world.data, "left/wrist", (160, 120), 10.0)
+    task = asyncio.create_task(camera.run())
+    try:
+        first = await asyncio.wait_for(camera.next_frame(0.0), 30.0)
+        # Only the wrist turns: the front view would barely change, the wrist's view swings.
+        q = np.array(setup.scene.arms[0].start_q_rad)
+        q[5] += 1.2
+        world.arms["left"].reset(q)
+        mujoco.mj_forward(world.model, world.data)
+        turned = await asyncio.wait_for(camera.next_frame(asyncio.get_running_loop().time()), 30.0)
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+    assert first.image.std() > 10  # the table and the fingers, not a blank
+    assert np.abs(turned.image.astype(int) - first.image.astype(int)).mean() > 5.0
 
 
 async def test_the_scene_camera_renders_the_bench_off_the_loop(setup: Setup) -> None:

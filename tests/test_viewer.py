@@ -53,12 +53,11 @@ async def viewer_daemon(setup: Setup) -> AsyncIterator[tuple[Daemon, RemoteSide]
     page, Chromium and the daemon share two cores here: the leader's delay allowances are
     widened (0.25 s late, 0.3 s stale), so a starved renderer is not taken for a bad link; the
     allowances themselves are the remote daemon's and the impairment tests' to judge."""
-    remote = RemoteParams(port=0, camera="test-pattern", video_size=(640, 480),
-                          max_leader_delay_s=0.25)  # fmt: skip
+    remote = RemoteParams(port=0, max_leader_delay_s=0.25)
     guard = setup.guard.model_copy(update={"leader_timeout_s": 0.3})
     camera = TestPatternCamera(640, 480, 30.0)
     loaded = setup.model_copy(update={"remote": remote, "guard": guard})
-    robot = simulated_robot(loaded, Mode.REMOTE_FGC, camera)
+    robot = simulated_robot(loaded, Mode.REMOTE_FGC, {"front": camera})
     async with robot as r:
         yield r
 

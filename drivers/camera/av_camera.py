@@ -1,6 +1,6 @@
 """A real camera through PyAV: a V4L2 (USB) camera on the robot PC, or any FFmpeg source.
 
-A thread reads and decodes frames into the one-slot mailbox, stamped once decoded. The device
+A thread reads and decodes frames into the one-slot mailbox. The device
 opens at construction (a wrong path is an error at start); one that fails later is reopened
 every `reopen_s` while the robot goes on without video (docs/architecture.md, "Cameras").
 """
@@ -15,7 +15,7 @@ import time
 import av
 
 from drivers.base import CameraFrame
-from drivers.camera.mailbox import FrameMailbox
+from drivers.camera.mailbox import FrameMailbox, MailboxCamera
 
 log = logging.getLogger(__name__)
 
@@ -24,7 +24,7 @@ class CameraError(RuntimeError):
     """The camera could not be opened; the message names the source and the reason."""
 
 
-class AvCamera:
+class AvCamera(MailboxCamera):
     """Frames of `source` (a device path, or an FFmpeg URL) read with the demuxer `format`
     (`v4l2` for a USB camera) and its `options` (FFmpeg's: `video_size`, `framerate`,
     `input_format`), scaled to `size` (width, height) when they differ."""
@@ -43,16 +43,13 @@ class AvCamera:
         self.failures = 0
         """Times the camera failed while running (and was reopened)."""
         self._container = self._open()
-        self._mailbox = FrameMailbox()
+        super().__init__()
 
     def _open(self) -> av.container.InputContainer:
         try:
             return av.open(self.source, format=self.format, options=self.options)
         except (av.FFmpegError, OSError) as e:
             raise CameraError(f"camera {self.source} ({self.format}): {e}") from None
-
-    async def next_frame(self, after_s: float) -> CameraFrame:
-        return await self._mailbox.next_frame(after_s)
 
     async def run(self) -> None:
         """Capture until cancelled."""

@@ -1,14 +1,14 @@
-"""A one-slot mailbox of camera frames, filled from any thread, awaited on the event loop.
+"""A one-slot mailbox of camera frames, filled from any thread, awaited on the event loop, and
+the base every camera driver keeps its newest frame in.
 
-Every camera hands its frames over here, so this is where each frame gets its capture-time
-stamp (`drivers.wire.frame_stamp`), the one place for all of them."""
+Frames are kept as captured: the capture-time stamp (`drivers.wire.frame_stamp`) is drawn by
+the video encoder on its own copy, so a recording stores the clean picture."""
 
 from __future__ import annotations
 
 import asyncio
 
 from drivers.base import CameraFrame
-from drivers.wire import frame_stamp
 
 
 class FrameMailbox:
@@ -17,13 +17,13 @@ class FrameMailbox:
     def __init__(self, loop: asyncio.AbstractEventLoop | None = None) -> None:
         """`loop`: the event loop that awaits frames, needed only by `put_threadsafe`."""
         self._loop = loop
-        self._frame: CameraFrame | None = None
+        self.frame: CameraFrame | None = None
+        """The newest frame, None before the first."""
         self._changed = asyncio.Event()
 
     def put(self, frame: CameraFrame) -> None:
-        """From the event loop's thread; stamps `frame`'s image in place."""
-        frame_stamp.draw(frame.image, frame.captured_s)
-        self._frame = frame
+        """From the event loop's thread."""
+        self.frame = frame
         self._changed.set()
 
     def put_threadsafe(self, frame: CameraFrame) -> None:
@@ -33,7 +33,20 @@ class FrameMailbox:
         self._loop.call_soon_threadsafe(self.put, frame)
 
     async def next_frame(self, after_s: float) -> CameraFrame:
-        while self._frame is None or self._frame.captured_s <= after_s:
+        while self.frame is None or self.frame.captured_s <= after_s:
             self._changed.clear()
             await self._changed.wait()
-        return self._frame
+        return self.frame
+
+
+class MailboxCamera:
+    """A camera driver's half of the `Camera` protocol: its newest frame, from its mailbox."""
+
+    def __init__(self) -> None:
+        self._mailbox = FrameMailbox()
+
+    async def next_frame(self, after_s: float) -> CameraFrame:
+        return await self._mailbox.next_frame(after_s)
+
+    def latest(self) -> CameraFrame | None:
+        return self._mailbox.frame

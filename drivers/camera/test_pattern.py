@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from drivers.base import CameraFrame
-from drivers.camera.mailbox import FrameMailbox
+from drivers.camera.mailbox import MailboxCamera
 
 BARS = np.array(
     [[255, 255, 255], [255, 255, 0], [0, 255, 255], [0, 255, 0],
@@ -17,7 +17,7 @@ BARS = np.array(
 )  # fmt: skip
 
 
-class TestPatternCamera:
+class TestPatternCamera(MailboxCamera):
     """`width`×`height` at `fps`; `run()` is its service coroutine."""
 
     __test__ = False  # not a pytest class
@@ -27,10 +27,7 @@ class TestPatternCamera:
             raise ValueError(f"test pattern {width}x{height} at {fps} fps: too small")
         self.width, self.height, self.fps = width, height, fps
         self._bars = np.repeat(BARS, -(-width // len(BARS)), axis=0)[:width]
-        self._mailbox = FrameMailbox()
-
-    async def next_frame(self, after_s: float) -> CameraFrame:
-        return await self._mailbox.next_frame(after_s)
+        super().__init__()
 
     def draw(self, n: int) -> np.ndarray:
         """Frame `n`."""

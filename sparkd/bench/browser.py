@@ -36,14 +36,10 @@ async def bench_browser_latency(
                     ", ".join(EXECUTABLES))  # fmt: skip
         return {}
     setup = setup or load_setup(DEFAULT_SETUP)
-    remote = setup.remote.model_copy(update={
-        "port": 0, "camera": "test-pattern", "video_size": (1280, 720),
-        "video_fps": 30.0, "codec": "VP8",
-    })  # fmt: skip
+    remote = setup.remote.model_copy(update={"port": 0, "codec": "VP8"})
     setup = setup.model_copy(update={"remote": remote})
-    width, height = remote.video_size
-    camera = TestPatternCamera(width, height, remote.video_fps)
-    robot = simulated_robot(setup, Mode.REMOTE_BASIC, camera)
+    camera = TestPatternCamera(1280, 720, 30.0)
+    robot = simulated_robot(setup, Mode.REMOTE_BASIC, {"front": camera})
     async with robot as (_, side), Chromium.launch() as browser:
         page = await browser.open(side.signalling.page_url(Role.VIEWER))
         viewer = "window.sparkViewer"

@@ -258,13 +258,10 @@ async def _peers(conn: Connection, setup: Setup, url: str, tokens: dict[str, str
 
 async def _load(setup: Setup, duration_s: float) -> dict[str, dict[str, object]]:
     """The control loop and the haptics while remote-fgc serves two peers with 720p30 video."""
-    remote = setup.remote.model_copy(update={
-        "port": 0, "camera": "test-pattern", "video_size": SIZES["720p"], "video_fps": 30.0,
-        "codec": "VP8",
-    })  # fmt: skip
+    remote = setup.remote.model_copy(update={"port": 0, "codec": "VP8"})
     setup = setup.model_copy(update={"remote": remote})
     camera = TestPatternCamera(*SIZES["720p"], 30.0)
-    async with simulated_robot(setup, Mode.REMOTE_FGC, camera) as (daemon, side):
+    async with simulated_robot(setup, Mode.REMOTE_FGC, {"front": camera}) as (daemon, side):
         tokens = {r.value: _token(side.signalling, r) for r in Role}
         context = multiprocessing.get_context("spawn")
         here, there = context.Pipe()

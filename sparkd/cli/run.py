@@ -18,9 +18,10 @@ from sparkd.setup.modes import Mode
 from sparkd.timing.clock import Clock, RealClock, SimClock
 from sparkd.trials.control_socket import default_path
 from sparkd.trials.trials_file import TrialsFile
+from sparkd.wiring.cameras import make_cameras
 from sparkd.wiring.leaders import make_gloves, make_leaders
 from sparkd.wiring.recording import attach_recorder
-from sparkd.wiring.remote import camera, remote_side, remote_sources
+from sparkd.wiring.remote import remote_side, remote_sources
 from sparkd.wiring.robot import build_sim, build_ur, for_mode, open_ur_arms
 from sparkd.wiring.trials import attach_control_socket, attach_task, attach_trials
 
@@ -85,20 +86,22 @@ async def run_daemon(args: argparse.Namespace) -> dict:
     # Episodes are trials where trials are run (a trials file, a task on the bench), else
     # stretches with an arm engaged.
     by_trials = args.trials is not None or task is not None
+    # The cameras run where something takes their pictures: the peers, or the recording.
+    try:
+        cameras = make_cameras(setup, daemon) if remote or args.record else {}
+    except ConfigError:
+        for close in daemon.closers:  # the UR link workers are up already
+            await close()
+        raise
     recorder = None if args.record is None else attach_recorder(
-        daemon, args.record, args.fps, args.record_task, trials if by_trials else None
+        daemon, args.record, args.fps, args.record_task, trials if by_trials else None, cameras,
+        {name: camera.size for name, camera in setup.cameras.items()},
     )  # fmt: skip
     if args.control_socket != "off":
         path = default_path() if args.control_socket is None else Path(args.control_socket)
         attach_control_socket(daemon, trials, path, _listening)
     if remote is not None:
-        try:
-            video = camera(setup, daemon)
-        except ConfigError:
-            for close in daemon.closers:  # the UR link workers are up already
-                await close()
-            raise
-        remote.attach(daemon, video, 1.0 / setup.glove.map.rate_hz, trials=trials)
+        remote.attach(daemon, cameras, 1.0 / setup.glove.map.rate_hz, trials=trials)
         print(f"sparkd: {mode.value}: open the viewer at {remote.signalling.invitation}",
               file=sys.stderr, flush=True)  # fmt: skip
     if args.status:

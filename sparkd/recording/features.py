@@ -1,6 +1,6 @@
-"""What one recorded frame holds, as LeRobotDataset features: each a float vector over both
-arms in mount order, sampled from the control ticks' snapshots. Names, units and sources:
-docs/recording.md."""
+"""What one recorded frame holds, as LeRobotDataset features: float vectors over both arms in
+mount order, sampled from the control ticks' snapshots, and a video per camera. Names, units
+and sources: docs/recording.md."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sparkd.control.snapshot import ArmSnapshot
+from sparkd.recording.video_stream import CODEC, PIX_FMT
 
 JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 AXES = ("fx", "fy", "fz", "tx", "ty", "tz")
@@ -42,12 +43,27 @@ FEATURES = (
 """Every frame's features, in the order the dataset lists them."""
 
 
-def feature_info(arms: tuple[str, ...]) -> dict[str, dict[str, object]]:
-    """The features as LeRobot's info.json lists them, for `arms` in mount order."""
+IMAGES = "observation.images."
+"""The prefix of a camera's video feature: `observation.images.<camera>`."""
+
+
+def feature_info(
+    arms: tuple[str, ...], cameras: dict[str, tuple[int, int]], fps: int
+) -> dict[str, dict[str, object]]:
+    """The features as LeRobot's info.json lists them, for `arms` in mount order, and a video
+    for each of `cameras` (name → width, height) at `fps`."""
     out: dict[str, dict[str, object]] = {}
     for f in FEATURES:
         names = list(f.entries) if f.shared else [f"{a}.{e}" for a in arms for e in f.entries]
         out[f.name] = {"dtype": f.dtype, "shape": [len(names)], "names": names}
+    for camera, (width, height) in cameras.items():
+        out[IMAGES + camera] = {
+            "dtype": "video", "shape": [height, width, 3],
+            "names": ["height", "width", "channels"],
+            "info": {"video.height": height, "video.width": width, "video.codec": CODEC,
+                     "video.pix_fmt": PIX_FMT, "video.is_depth_map": False, "video.fps": fps,
+                     "video.channels": 3, "has_audio": False},
+        }  # fmt: skip
     return out
 
 

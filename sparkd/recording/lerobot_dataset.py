@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ CODEBASE_VERSION = "v3.0"
 CHUNK_SIZE = 1000
 """Files per chunk folder (LeRobot's default)."""
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 EPISODES_FILE = "meta/episodes/chunk-000/file-000.parquet"
 QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
 INDEX_FEATURES = {
@@ -30,15 +32,28 @@ class DatasetError(Exception):
     """The folder holds a dataset this recording cannot add to, or writing failed."""
 
 
+@dataclass(frozen=True, slots=True)
+class EpisodeVideo:
+    """One camera's video of an episode, written beside the dataset: its file (renamed into
+    place with the episode), its frame count and its image statistics."""
+
+    path: Path
+    frames: int
+    stats: dict[str, list]  # type: ignore[type-arg]
+
+
 class DatasetWriter:
     """Episodes into the LeRobotDataset v3.0 at `root` with `features` (name → LeRobot's
-    feature dict; float vectors) at `fps`: a new one, or the one there if it matches."""
+    feature dict: float vectors, and videos of dtype "video") at `fps`: a new one, or the one
+    there if it matches."""
 
     def __init__(self, root: Path, fps: int, features: dict[str, dict[str, object]],
                  robot_type: str) -> None:  # fmt: skip
         self.root, self.fps, self.robot_type = root, fps, robot_type
         index = {k: {"dtype": d, "shape": [1], "names": None} for k, d in INDEX_FEATURES.items()}
         self.features = features | index
+        self.videos = [k for k, f in features.items() if f["dtype"] == "video"]
+        """The video features, each a camera's stream."""
         self.episodes: list[dict[str, object]] = []
         self.tasks: list[str] = []
         info_path = root / "meta" / "info.json"
@@ -49,11 +64,18 @@ class DatasetWriter:
     def total_frames(self) -> int:
         return sum(int(e["length"]) for e in self.episodes)  # type: ignore[call-overload]
 
-    def add_episode(self, frames: dict[str, np.ndarray], task: str) -> int:
-        """Write one episode (each feature's values, shape (n, size)) of `task`; its index."""
+    def add_episode(self, frames: dict[str, np.ndarray], task: str,
+                    videos: dict[str, EpisodeVideo] | None = None) -> int:  # fmt: skip
+        """Write one episode of `task`: each vector feature's values (shape (n, size)) and
+        each video feature's video, one frame per dataset frame; its index."""
         n = len(next(iter(frames.values())))
         if n == 0:
             raise DatasetError("an episode needs at least one frame")
+        videos = videos or {}
+        for key in self.videos:
+            if key not in videos or videos[key].frames != n:
+                got = videos[key].frames if key in videos else "no"
+                raise DatasetError(f"{key}: {got} video frames for an episode of {n}")
         episode, start = len(self.episodes), self.total_frames
         if task not in self.tasks:
             self.tasks.append(task)
@@ -67,15 +89,26 @@ class DatasetWriter:
         chunk, file = divmod(episode, CHUNK_SIZE)
         path = self.root / DATA_PATH.format(chunk_index=chunk, file_index=file)
         table = pa.table({name: self._column(name, np.asarray(columns[name]))
-                          for name in self.features})  # fmt: skip
+                          for name in self.features if name not in self.videos})  # fmt: skip
         _replace(path, lambda tmp: pq.write_table(table, tmp))
+        for key in self.videos:
+            place = self.root / VIDEO_PATH.format(video_key=key, chunk_index=chunk,
+                                                  file_index=file)  # fmt: skip
+            place.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(videos[key].path, place)
         row: dict[str, object] = {
             "episode_index": episode, "tasks": [task], "length": n,
             "data/chunk_index": chunk, "data/file_index": file,
             "dataset_from_index": start, "dataset_to_index": start + n,
         }  # fmt: skip
+        for key in self.videos:
+            row |= {f"videos/{key}/chunk_index": chunk, f"videos/{key}/file_index": file,
+                    f"videos/{key}/from_timestamp": 0.0,
+                    f"videos/{key}/to_timestamp": n / self.fps}  # fmt: skip
         for name in self.features:
-            for stat, value in _stats(np.asarray(columns[name], dtype=np.float64)).items():
+            stats = videos[name].stats if name in self.videos else _stats(
+                np.asarray(columns[name], dtype=np.float64))  # fmt: skip
+            for stat, value in stats.items():
                 row[f"stats/{name}/{stat}"] = value
         row |= {"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0}
         self.episodes.append(row)
@@ -104,7 +137,7 @@ class DatasetWriter:
             "total_tasks": len(self.tasks), "chunks_size": CHUNK_SIZE,
             "data_files_size_in_mb": 100, "video_files_size_in_mb": 200, "fps": self.fps,
             "splits": {"train": f"0:{len(self.episodes)}"}, "data_path": DATA_PATH,
-            "video_path": None, "features": self.features,
+            "video_path": VIDEO_PATH if self.videos else None, "features": self.features,
         }  # fmt: skip
         # info.json last: until it is renamed, the dataset is the one before this episode.
         _replace(meta / "info.json", lambda tmp: tmp.write_text(json.dumps(info, indent=2)))
@@ -167,7 +200,9 @@ def _aggregate(episodes: list[dict[str, list]]) -> dict[str, list]:  # type: ign
     the pooled standard deviation, the extremes, and quantiles weighted by count (an estimate:
     docs/recording.md)."""
     n = np.array([e["count"][0] for e in episodes], dtype=np.float64)
-    w = (n / n.sum())[:, None]
+    # Each episode's weight, shaped to multiply its statistics (a vector's, or an image's
+    # (3, 1, 1) per channel).
+    w = (n / n.sum()).reshape(-1, *np.ndim(episodes[0]["mean"]) * [1])
 
     def column(key: str) -> np.ndarray:
         return np.array([e[key] for e in episodes], dtype=np.float64)

@@ -1,7 +1,8 @@
 """Teleoperation episodes recorded as a LeRobot dataset: frames sampled from the control ticks'
-snapshots at the dataset's rate, one episode per trial (an aborted one is discarded) or, without
-trials, per stretch with an arm engaged; each finished episode is written by a thread of its
-own, so the control loop never waits on the disk. Rules: docs/recording.md."""
+snapshots at the dataset's rate, with each camera's newest picture, one episode per trial (an
+aborted one is discarded) or, without trials, per stretch with an arm engaged; each finished
+episode is written by a thread of its own and the videos by encoder processes, so the control
+loop never waits on the disk. Rules: docs/recording.md."""
 
 from __future__ import annotations
 
@@ -9,13 +10,16 @@ import logging
 import queue
 import threading
 from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass
 
 import numpy as np
 
+from drivers.base import Camera, CameraFrame
 from sparkd.control.arm_control import ArmControl
-from sparkd.recording.features import frame
-from sparkd.recording.lerobot_dataset import DatasetWriter
+from sparkd.recording.features import IMAGES, frame
+from sparkd.recording.lerobot_dataset import DatasetWriter, EpisodeVideo
+from sparkd.recording.video_stream import VideoStream
 from sparkd.trials.service import Trials
 
 log = logging.getLogger(__name__)
@@ -26,11 +30,14 @@ class Episode:
     frames: list[dict[str, np.ndarray]]
     """One dict per frame, as sampled; the writer thread stacks them into columns."""
     task: str
+    videos: dict[str, Future[EpisodeVideo]]
+    """Each video feature's file, once its encoder has finished it."""
 
 
 class Recorder:
-    """Records the arms `controls` into `writer`; `tick` at `writer.fps` on the daemon's loop.
-    `trials`: episodes are its trials; None: stretches with an arm engaged, of task `task`."""
+    """Records the arms `controls` and `cameras` (name → the camera and its video stream) into
+    `writer`; `tick` at `writer.fps` on the daemon's loop. `trials`: episodes are its trials;
+    None: stretches with an arm engaged, of task `task`."""
 
     def __init__(
         self,
@@ -39,9 +46,15 @@ class Recorder:
         task: str,
         trials: Trials | None = None,
         glove_levels: Callable[[], dict[str, np.ndarray]] = dict,
+        cameras: dict[str, tuple[Camera, VideoStream]] | None = None,
     ) -> None:
         self.controls, self.writer, self.task, self.trials = controls, writer, task, trials
         self.glove_levels = glove_levels
+        self.cameras = cameras or {}
+        self._pictures: dict[str, CameraFrame | None] = {}
+        """Each camera's picture last handed to its stream in this episode."""
+        self._started = 0
+        """Episodes whose videos were started (the videos' temporary file names)."""
         self.period_s = 1.0 / writer.fps
         self.written = 0
         """Episodes on disk."""
@@ -50,6 +63,7 @@ class Recorder:
         """Why recording ended early (the disk, the writer); the arms go on regardless."""
         self.failed = threading.Event()
         """Set once `failure` is."""
+        self._progress = threading.Condition()
         self._frames: list[dict[str, np.ndarray]] = []
         self._episode: tuple[str, str] | None = None
         """What the episode being recorded is (a trial's id, or "engaged") and its task."""
@@ -61,13 +75,21 @@ class Recorder:
         if self.failure is not None:
             return
         episode = self._now()
-        if self._episode is not None and episode != self._episode:
-            self._end_episode()
+        if episode != self._episode:
+            if self._episode is not None:
+                self._end_episode()
+            if episode is not None:
+                self._start_videos()
         self._episode = episode
         if episode is not None:
             grippers = {n: c.gripper.state().width for n, c in self.controls.items()}
             snaps = {n: c.snapshot for n, c in self.controls.items()}
             self._frames.append(frame(snaps, grippers, self.glove_levels()))
+            for name, (camera, stream) in self.cameras.items():
+                picture = camera.latest()
+                new = picture is not None and picture is not self._pictures.get(name)
+                stream.add(picture.image if new else None)  # type: ignore[union-attr]
+                self._pictures[name] = picture
 
     def close(self) -> None:
         """At the daemon's end: the episode being recorded is kept, every episode written."""
@@ -75,13 +97,26 @@ class Recorder:
             self._end_episode()
         self._queue.put(None)
         self._thread.join()
+        for _, stream in self.cameras.values():
+            stream.close()
+
+    def wait_written(self, episodes: int, timeout_s: float) -> bool:
+        """Wait (in a thread) until `episodes` episodes are on disk; False on timeout."""
+        with self._progress:
+            return self._progress.wait_for(lambda: self.written >= episodes, timeout_s)
 
     def report(self) -> dict[str, object]:
         """For the run report: episodes written and discarded, and why recording stopped."""
         failure = self.failure
         cause = None if failure is None else f"{type(failure).__name__}: {failure}"
         return {"episodes": self.written, "discarded": self.discarded,
-                "frames": self.writer.total_frames, "failure": cause}  # fmt: skip
+                "frames": self.writer.total_frames, "frames_dropped": self.frames_dropped,
+                "failure": cause}  # fmt: skip
+
+    @property
+    def frames_dropped(self) -> int:
+        """Camera pictures the encoders were too far behind to take (each repeats the last)."""
+        return sum(stream.dropped for _, stream in self.cameras.values())
 
     def _now(self) -> tuple[str, str] | None:
         """The episode the arms are in now, if any."""
@@ -90,6 +125,13 @@ class Recorder:
             return ("engaged", self.task) if engaged else None
         trial = self.trials.current
         return None if trial is None else (trial.id, trial.task)
+
+    def _start_videos(self) -> None:
+        self._pictures = {}
+        self._started += 1
+        for name, (_, stream) in self.cameras.items():
+            folder = self.writer.root / "videos" / (IMAGES + name)
+            stream.start(folder / f".recording-{self._started}.mp4")
 
     def _end_episode(self) -> None:
         frames, self._frames = self._frames, []
@@ -100,23 +142,38 @@ class Recorder:
         if record is not None and record.outcome == "abort":
             self.discarded += 1
             log.warning("recording: trial %s aborted, its episode discarded", key)
-        elif frames:
-            self._queue.put(Episode(frames, task))
+            for _, stream in self.cameras.values():
+                stream.discard()
+        else:
+            videos = {IMAGES + name: stream.end() for name, (_, stream) in self.cameras.items()}
+            self._queue.put(Episode(frames, task, videos))
 
     def _write(self) -> None:
         while (episode := self._queue.get()) is not None:
             if self.failure is not None:
+                _drop_videos(episode)
                 continue
             frames = episode.frames
             columns = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
             try:
-                index = self.writer.add_episode(columns, episode.task)
+                videos = {key: done.result() for key, done in episode.videos.items()}
+                index = self.writer.add_episode(columns, episode.task, videos)
             except Exception as e:  # any failure ends the recording, never the arms
+                _drop_videos(episode)
                 self.failure = e
                 self.failed.set()
                 log.error("recording stopped: episode %d could not be written (%s: %s); the "
                           "dataset holds the %d episodes before it", len(self.writer.episodes),
                           type(e).__name__, e, len(self.writer.episodes))  # fmt: skip
                 continue
-            self.written += 1
+            with self._progress:
+                self.written += 1
+                self._progress.notify_all()
             log.info("recording: episode %d (%s), %d frames", index, episode.task, len(frames))
+
+
+def _drop_videos(episode: Episode) -> None:
+    """Remove the video files of an episode that will not be written."""
+    for done in episode.videos.values():
+        if done.exception() is None:
+            done.result().path.unlink(missing_ok=True)

@@ -2,10 +2,11 @@
 daemon's process: neither its CPU time nor the GIL the encode holds in parts is taken from
 the control loop.
 
-The daemon sends each frame's pixels and settings down a pipe; the process turns them into a
-video frame, encodes it with sparkd's aiortc encoders (`video_encoders`) and answers the RTP
-payloads. It runs only on CPU time nothing else wants (SCHED_IDLE), so on a busy PC the
-picture slows, never the arms. Figures: docs/architecture.md, "Remote operation" (Video).
+The daemon sends each frame's pixels and settings down a pipe; the process stamps its copy with
+the capture time (`drivers.wire.frame_stamp`), turns it into a video frame, encodes it with
+sparkd's aiortc encoders (`video_encoders`) and answers the RTP payloads. It runs only on CPU
+time nothing else wants (SCHED_IDLE), so on a busy PC the picture slows, never the arms.
+Figures: docs/architecture.md, "Remote operation" (Video).
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ from __future__ import annotations
 import asyncio
 import fractions
 import multiprocessing
-import os
 import struct
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
@@ -22,14 +22,17 @@ from multiprocessing.process import BaseProcess
 import numpy as np
 from av import VideoFrame
 
+from drivers.base import CameraFrame
+from drivers.wire import frame_stamp
 from sparkd.remote import video_encoders
 from sparkd.setup.remote_params import RemoteParams
+from sparkd.timing.idle_process import start_idle
 
 CLOCK_RATE = 90_000
 TIME_BASE = fractions.Fraction(1, CLOCK_RATE)
-_FRAME = struct.Struct("<qII?Q")
-"""A frame's header: pts on the 90 kHz clock, width, height, keyframe asked, bitrate [bit/s]
-(0: the encoder's own)."""
+_FRAME = struct.Struct("<qdII?Q")
+"""A frame's header: pts on the 90 kHz clock, capture time [s], width, height, keyframe asked,
+bitrate [bit/s] (0: the encoder's own)."""
 
 
 class EncoderError(RuntimeError):
@@ -56,12 +59,14 @@ class EncoderProcess:
         self._process: BaseProcess | None = None
         self._conn: Connection | None = None
 
-    async def encode(self, image: np.ndarray, pts: int, keyframe: bool, bitrate: int) -> Encoded:
-        """`image` (RGB, uint8, (h, w, 3)) at `pts` [1/90 kHz]; `keyframe`: a
-        peer asked for one; `bitrate`: the receiver's estimate [bit/s], 0 if none yet."""
+    async def encode(self, frame: CameraFrame, pts: int, keyframe: bool, bitrate: int) -> Encoded:
+        """`frame` at `pts` [1/90 kHz], stamped with its capture time on the encoder's copy;
+        `keyframe`: a peer asked for one; `bitrate`: the receiver's estimate [bit/s], 0 if
+        none yet."""
         conn = self._conn or await self._start()
+        image = frame.image
         height, width, _ = image.shape
-        header = _FRAME.pack(pts, width, height, keyframe, bitrate)
+        header = _FRAME.pack(pts, frame.captured_s, width, height, keyframe, bitrate)
         pixels = image.reshape(-1)  # one dimension: a pipe sends len() bytes
 
         def exchange() -> tuple[list[bytes], int, bool]:
@@ -80,7 +85,7 @@ class EncoderProcess:
         args = (there, self.codec, self.params.model_dump_json())
         self._process = context.Process(target=encoder_main, args=args, daemon=True)
         self._conn = here
-        await asyncio.to_thread(self._process.start)
+        await asyncio.to_thread(start_idle, self._process)
         there.close()  # the child's end: only the child may hold it, or its death goes unseen
         try:
             hello = await asyncio.to_thread(here.recv)
@@ -113,17 +118,18 @@ def video_frame(image: np.ndarray) -> VideoFrame:
 
 def encoder_main(conn: Connection, codec: str, params_json: str) -> None:
     """The encoder process: encodes each frame it is sent until the daemon goes away."""
-    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     encoder = video_encoders.make(codec, RemoteParams.model_validate_json(params_json))
     pixels = bytearray()
     conn.send("ok")
     try:
         while True:
-            pts, width, height, keyframe, bitrate = _FRAME.unpack(conn.recv_bytes())
+            pts, captured_s, width, height, keyframe, bitrate = _FRAME.unpack(conn.recv_bytes())
             if len(pixels) != 3 * width * height:
                 pixels = bytearray(3 * width * height)
             conn.recv_bytes_into(pixels)
-            frame = video_frame(np.frombuffer(pixels, np.uint8).reshape(height, width, 3))
+            image = np.frombuffer(pixels, np.uint8).reshape(height, width, 3)
+            frame_stamp.draw(image, captured_s)
+            frame = video_frame(image)
             frame.pts, frame.time_base = pts, TIME_BASE
             if bitrate:
                 encoder.target_bitrate = bitrate

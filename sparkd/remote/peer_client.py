@@ -28,9 +28,9 @@ async def negotiate(
     token: str | None,
     tls: ssl.SSLContext | None = None,
     timeout_s: float = 10.0,
-) -> None:
-    """Offer `pc` to the robot at `url` as `role` and apply its answer; OfferRefused if it says
-    no."""
+) -> dict[str, object]:
+    """Offer `pc` to the robot at `url` as `role` and apply its answer, which it returns (with
+    `cameras`: the cameras in its video sections' order); OfferRefused if it says no."""
     await pc.setLocalDescription(await pc.createOffer())
     offer = {"sdp": pc.localDescription.sdp, "type": "offer", "role": role}
     headers = {"Authorization": f"Bearer {token}"} if token else {}
@@ -46,3 +46,4 @@ async def negotiate(
             await pc.setRemoteDescription(description)
         except (ValueError, KeyError, TypeError, aiohttp.ContentTypeError) as e:
             raise ConnectionError(f"the robot's answer is not one: {type(e).__name__}: {e}") from e
+    return answer

@@ -97,8 +97,9 @@ class PeerSession:
         """Messages a viewer sent on `leader`, and events other than heartbeats and the e-stops
         it may send: dropped."""
         self.last_heartbeat_us: int | None = None
-        self.video: CameraTrack | None = None
-        """The camera track this peer receives, if it asked for video."""
+        self.video: dict[str, CameraTrack] = {}
+        """The camera tracks this peer receives, by camera, in its offer's video sections'
+        order (none if it asked for no video)."""
         self.closed = False
         self.connected = asyncio.Event()
         """Set once the connection is up (ICE and DTLS)."""
@@ -181,5 +182,5 @@ class PeerSession:
         if not self.closed:
             self.closed = True
             await self.pc.close()
-            if self.video is not None:
-                await self.video.close()
+            for track in self.video.values():
+                await track.close()

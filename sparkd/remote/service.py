@@ -119,18 +119,16 @@ class RemoteSide:
     def attach(
         self,
         daemon: Daemon,
-        camera: Camera | None,
+        cameras: dict[str, Camera],
         haptics_period_s: float,
         status_period_s: float = 0.5,
         trials: Trials | None = None,
     ) -> None:
-        """Wire into `daemon`, before it starts: `camera` (the scene camera exists only with
-        the daemon's world) as the peers' video and a service, the haptics and status senders
-        as loops, and `trials` to the operator's trial events and the peers' e-stops."""
+        """Wire into `daemon`, before it starts: `cameras` (running as its services already)
+        as the peers' videos, the haptics and status senders as loops, and `trials` to the
+        operator's trial events and the peers' e-stops."""
         self.trials, self.daemon = trials, daemon
-        if camera is not None:
-            self.signalling.camera = camera
-            daemon.add_service(camera.run)
+        self.signalling.cameras = cameras
         daemon.add_loop(
             "haptics-out", haptics_period_s, lambda _: self.haptics_tick(daemon.controls)
         )

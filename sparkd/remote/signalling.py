@@ -173,19 +173,20 @@ class Signalling:
         clock: Clock,
         leaders: RemoteLeaders,
         on_event: Callable[[PeerSession, Event], None] = lambda session, event: None,
-        camera: Camera | None = None,
+        cameras: dict[str, Camera] | None = None,
         viewer: ViewerConfig | None = None,
     ) -> None:
         """`clock`: the daemon's (peers' silence, heartbeats, the rate limit); `on_event`:
         what to do with each peer's accepted events (heartbeats, e-stops);
-        `camera`: the video every peer that asks for it gets; `viewer`: the arms the page's
+        `cameras`: the videos a peer may ask for, one per video section of its offer, in this
+        order (the first the main view); `viewer`: the arms the page's
         virtual leader offers (without it the page offers none). A ConfigError if a token file
         is unreadable or both hold the same token."""
         self.params = params
         self.clock = clock
         self.leaders = leaders
         self.on_event = on_event
-        self.camera = camera
+        self.cameras = cameras or {}
         self.viewer = viewer
         files = {Role.OPERATOR: params.operator_token_file, Role.VIEWER: params.viewer_token_file}
         read = {role: read_token(path) for role, path in files.items()}
@@ -414,7 +415,9 @@ class Signalling:
         self._deadlines.add(deadline)
         deadline.add_done_callback(self._deadlines.discard)
         answer = session.pc.localDescription
-        return web.json_response({"sdp": answer.sdp, "type": answer.type})
+        # The cameras in the answer's video sections' order: the page labels its views by it.
+        return web.json_response({"sdp": answer.sdp, "type": answer.type,
+                                  "cameras": list(session.video)})  # fmt: skip
 
     async def _connect_or_drop(self, session: PeerSession) -> None:
         """Close `session` unless it connects within `connect_timeout_s`: an answered offer
@@ -436,14 +439,15 @@ class Signalling:
             self.operator = None
 
     def _add_video(self, session: PeerSession, sdp: str) -> None:
-        """The camera's track for a peer whose offer asks for video. Its transceiver exists
-        before the offer is applied, which takes it for the offer's video section and keeps
-        only the preferred codec (aiortc negotiates codecs while applying the offer)."""
-        if self.camera is None or "\nm=video " not in sdp:
-            return
-        session.video = CameraTrack(self.camera, self.params)
-        transceiver = session.pc.addTransceiver(session.video, direction="sendonly")
-        prefer_codec(transceiver, self.params.codec)
+        """A camera's track for each video section of the peer's offer, the cameras in order
+        (sections beyond them stay inactive). Each transceiver exists before the offer is
+        applied, which takes them for its video sections in order and keeps only the preferred
+        codec (aiortc negotiates codecs while applying the offer)."""
+        sections = sdp.count("\nm=video ")
+        for name, camera in list(self.cameras.items())[:sections]:
+            track = session.video[name] = CameraTrack(camera, self.params)
+            transceiver = session.pc.addTransceiver(track, direction="sendonly")
+            prefer_codec(transceiver, self.params.codec)
 
     def _forget(self, session: PeerSession) -> None:
         if session.pc.connectionState in ("failed", "closed") and self.operator is session:

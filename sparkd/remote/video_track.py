@@ -65,7 +65,7 @@ class CameraTrack(MediaStreamTrack):
         pts = round((frame.captured_s - self.epoch_s) * CLOCK_RATE)
         asked, self._keyframe_asked = self._keyframe_asked, False
         try:
-            encoded = await self._encoder.encode(frame.image, pts, asked, self.bitrate_bps)
+            encoded = await self._encoder.encode(frame, pts, asked, self.bitrate_bps)
         except EncoderError as e:
             log.warning("video stops for this peer: %s", e)
             self.stop()

@@ -7,7 +7,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    StringConstraints,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from controllers.force import PRESET_NAMES, PRESETS, ForceParams
 from controllers.glove_map import GloveMapParams
@@ -20,6 +28,7 @@ from drivers.scripted_leader import TrajectoryFile
 from drivers.ur.params import UrLinkParams
 from sim.scene_spec import SceneSpec
 from sim.task_spec import TaskSpec
+from sparkd.setup.camera_params import CAMERA_NAME, CameraParams, default_cameras
 from sparkd.setup.remote_params import RemoteParams
 
 M = TypeVar("M", bound=BaseModel)
@@ -137,6 +146,10 @@ class Setup(BaseModel):
     """The UR5e controllers `--backend ur` drives (`configs/lab.example.toml`)."""
     remote: RemoteParams = RemoteParams()
     """The viewer, signalling and peers of the remote modes."""
+    cameras: dict[Annotated[str, StringConstraints(pattern=CAMERA_NAME)], CameraParams] = Field(
+        default_factory=default_cameras, min_length=1
+    )
+    """The named cameras, the first the viewer's main view (`[cameras.<name>]`)."""
 
     @model_validator(mode="after")
     def _guard_within_the_robot(self) -> Setup:
@@ -148,6 +161,15 @@ class Setup(BaseModel):
                     f"joint's {joint.speed_max_rad_s:g} rad/s ({self.robot.name}): allowed "
                     f"(0, {joint.speed_max_rad_s:g}]"
                 )
+        return self
+
+    @model_validator(mode="after")
+    def _views_on_the_bench(self) -> Setup:
+        views = ["front", *(f"{arm.name}/wrist" for arm in self.scene.arms)]
+        for name, camera in self.cameras.items():
+            if camera.source == "scene" and camera.view not in views:
+                raise ValueError(f"cameras.{name}.view = {camera.view!r}: the bench has "
+                                 f"{', '.join(views)}")  # fmt: skip
         return self
 
 

@@ -82,17 +82,6 @@ class RemoteParams(BaseModel):
     stale (a backlog after an outage, a packet held in a queue) [s]."""
     codec: Literal["VP8", "H264"] = "VP8"
     """The video codec peers receive."""
-    camera: Literal["scene", "test-pattern", "v4l2"] = "scene"
-    """The video source: the simulated scene's front camera (MuJoCo, sim backend), a test
-    pattern, or a V4L2 (USB) camera on the robot PC."""
-    camera_device: str = "/dev/video0"
-    """The V4L2 device of `camera = "v4l2"`."""
-    camera_input_format: str = "mjpeg"
-    """What the V4L2 camera sends (FFmpeg's `input_format`): most USB cameras reach 720p30
-    only as MJPEG; `yuyv422` for raw."""
-    video_size: tuple[int, int] = (640, 480)
-    """Width and height of the video [px]."""
-    video_fps: float = Field(default=30.0, gt=0, le=60)
     video_bitrate_kbps: tuple[int, int] | None = None
     """The range [kbit/s] the receiver's bandwidth estimate may move the encoder in; None keeps
     aiortc's (VP8 250–1500, H.264 500–3000). The encoder starts at the top of it. A narrow range

@@ -24,14 +24,14 @@ from sparkd.wiring.trials import attach_trials
 async def simulated_robot(
     setup: Setup,
     mode: Mode,
-    camera: Camera | None = None,
+    cameras: dict[str, Camera] | None = None,
     haptics_period_s: float | None = None,
     status_period_s: float = 0.5,
     trials_file: TrialsFile | None = None,
 ) -> AsyncIterator[tuple[Daemon, RemoteSide]]:
     """The daemon on the simulated bench in the remote `mode`, wired as `sparkd run --backend
     sim` wires it (the virtual leader offered, the force controller in the force modes), with
-    `camera` for video, `setup.remote` for the server and `trials_file` for the trials;
+    `cameras` for video, `setup.remote` for the server and `trials_file` for the trials;
     serving once entered (on the port in `remote.signalling.port`; peers need
     `remote.signalling.tokens`), the arms at rest and the server closed at the end. For the
     benchmarks and the tests."""
@@ -41,7 +41,10 @@ async def simulated_robot(
     leaders, gloves = remote_sources(remote, mode)
     daemon = build_sim(setup, clock, leaders, gloves, [remote.run])
     trials = attach_trials(daemon, mode, trials_file)
-    remote.attach(daemon, camera, haptics_period_s or 1.0 / setup.glove.map.rate_hz,
+    cameras = cameras or {}
+    for camera in cameras.values():
+        daemon.add_service(camera.run)
+    remote.attach(daemon, cameras, haptics_period_s or 1.0 / setup.glove.map.rate_hz,
                   status_period_s, trials)  # fmt: skip
     daemon.start()
     served = asyncio.create_task(remote.signalling.listening.wait())

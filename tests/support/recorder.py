@@ -1,6 +1,9 @@
-"""Test instrumentation: every guard output of every arm, tick by tick, with the tick's time."""
+"""Test instrumentation: every guard output of every arm, tick by tick, with the tick's time,
+and the leader's target each tick took."""
 
 from __future__ import annotations
+
+import numpy as np
 
 from controllers.guard import ArmMode, GuardOutput
 from sparkd.control.daemon import Daemon
@@ -13,6 +16,9 @@ class Recorder:
         self.out: dict[str, list[tuple[float, GuardOutput]]] = {n: [] for n in daemon.controls}
         self.speed: dict[str, list[float]] = {n: [] for n in daemon.controls}
         """The arm's top joint speed as the tick read it [rad/s]."""
+        self.targets: dict[str, dict[float, np.ndarray]] = {n: {} for n in daemon.controls}
+        """By tick time: the leader's target the tick took (follower joints and gripper), where
+        it had a sample."""
         for name, control in daemon.controls.items():
             command = control.command
 
@@ -21,6 +27,8 @@ class Recorder:
                 out = command(now_s, reading, request, enabled, blend)
                 self.out[name].append((now_s, out))
                 self.speed[name].append(float(abs(reading.state.qd).max()))
+                if (sample := reading.sample) is not None:
+                    self.targets[name][now_s] = np.append(sample.q, sample.gripper)
                 return out
 
             control.command = recorded  # type: ignore[method-assign]

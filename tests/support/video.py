@@ -1,6 +1,16 @@
-"""Reading encoded video: whether RTP payloads start a keyframe."""
+"""Reading video: whether RTP payloads start a keyframe, and the test pattern's frame number."""
 
 from __future__ import annotations
+
+import numpy as np
+
+
+def frame_number(image: np.ndarray) -> int:
+    """The counter `TestPatternCamera` draws as white squares, one per bit (its square side is
+    a twelfth of the picture's height)."""
+    size = image.shape[0] // 12
+    bits = [image[size // 2, bit * size + size // 2].mean() > 128 for bit in range(16)]
+    return sum(1 << i for i, on in enumerate(bits) if on)
 
 
 def vp8_keyframe(payloads: list[bytes]) -> bool:
