@@ -45,6 +45,11 @@ async def test_the_socket_starts_and_ends_trials_and_recovers_a_stopped_arm(
     assert not bad["ok"] and "bad request: trial.action" in str(bad["error"])
     nothing = await ask(path, {"type": "recover"})
     assert nothing == {"ok": False, "error": "no arm is in a protective stop"}
+    unrecorded = await ask(path, {"type": "discard"})
+    assert unrecorded == {
+        "ok": False,
+        "error": "this run records nothing (sparkd run --record DIR)",
+    }
     left = daemon.controls["left"]
     while left.arm.state().safety_mode is not SafetyMode.PROTECTIVE_STOP:
         assert clock.now() < 10.0, "the push never tripped a protective stop"

@@ -18,12 +18,15 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from drivers.wire.channel_events import Discard
 from sparkd.recording.dataset_view import DatasetView
 from sparkd.recording.features import feature_info
 from sparkd.recording.lerobot_dataset import DatasetError, DatasetWriter
 from sparkd.setup.config import Setup
 from sparkd.setup.modes import Mode
 from sparkd.timing.clock import SimClock
+from sparkd.trials.requests import carry_out
+from sparkd.trials.service import TrialError
 from sparkd.wiring.leaders import make_leaders
 from sparkd.wiring.recording import attach_recorder
 from sparkd.wiring.robot import build_sim
@@ -118,8 +121,8 @@ async def _run(setup: Setup, root: Path, by_trials: bool, until_s: float, script
     trials = attach_trials(daemon, Mode.LOCAL, None)
     sizes = cameras or {}
     counting = {n: CountingCamera(*s) for n, s in sizes.items()}
-    recorder = attach_recorder(daemon, root, 30, "follow the demo", trials if by_trials else None,
-                               counting, sizes)  # fmt: skip
+    recorder = attach_recorder(daemon, root, 30, "follow the demo", trials, by_trials, counting,
+                               sizes)  # fmt: skip
     daemon.start()
     if script is not None:
         await script(clock, trials, recorder, daemon)
@@ -337,3 +340,53 @@ async def test_a_writer_killed_mid_episode_leaves_the_episodes_before_it_to_lero
     read = _read_with_lerobot(root, [0, 29], tmp_path)
     assert (read["episodes"], read["frames"]) == (1, 30)
     assert [s["numbers"]["observation.images.front"] for s in read["samples"]] == [0, 29]
+
+
+async def test_the_operators_discard_drops_the_episode_being_recorded_or_else_the_last(
+    setup: Setup, tmp_path: Path
+) -> None:
+    said: list[dict] = []  # type: ignore[type-arg]
+
+    async def discards(clock: SimClock, trials, recorder, daemon) -> None:  # type: ignore[no-untyped-def]
+        with pytest.raises(TrialError, match="no episode recorded yet"):
+            carry_out(Discard(), trials, daemon)
+        for task, at_s, discard_at_s in (("a", 1.0, None), ("b", 2.0, 1.5), ("c", 3.0, None)):
+            trials.start(task)
+            if discard_at_s is not None:
+                await clock.run_until(discard_at_s)
+                said.append(carry_out(Discard(), trials, daemon))  # mid-trial
+            await clock.run_until(at_s)
+            trials.finish("success")
+        await clock.run_until(3.1)
+        said.append(carry_out(Discard(), trials, daemon))  # between episodes: "c" goes
+
+    _, recorder = await _run(setup, tmp_path, True, 3.5, discards, {"front": (320, 240)})
+    assert said == [{"discarded": "the episode being recorded"}, {"discarded": "episode 1"}]
+    report = recorder.report()
+    assert (report["episodes"], report["discarded"]) == (1, 2)
+    info = json.loads((tmp_path / "meta/info.json").read_text())
+    assert (info["total_episodes"], info["total_frames"]) == (1, 30)
+    rows = pq.read_table(tmp_path / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    assert [r["tasks"] for r in rows] == [["a"]]
+    # "b" (discarded while it ran) left nothing; "c"'s files went with it.
+    assert [p.name for p in (tmp_path / "data").rglob("*.parquet")] == ["file-000.parquet"]
+    assert [p.name for p in (tmp_path / "videos").rglob("*.mp4")] == ["file-000.mp4"]
+    # A new recording carries on after "a".
+    writer = DatasetWriter(tmp_path, 30, info["features"], "r")
+    assert len(writer.episodes) == 1
+
+
+async def test_a_stretch_discarded_while_it_runs_is_not_recorded_for_the_rest_of_it(
+    setup: Setup, tmp_path: Path
+) -> None:
+    async def discard_early(clock: SimClock, trials, recorder, daemon) -> None:  # type: ignore[no-untyped-def]
+        await clock.run_until(3.0)  # the demo leader engages both arms at about 2.4 s
+        assert carry_out(Discard(), trials, daemon) == {"discarded": "the episode being recorded"}
+        # The stretch goes on unrecorded until the arms disengage (the next engagement is a
+        # new episode); the demo leader holds them engaged to the end.
+        await clock.run_until(4.9)
+        assert daemon.controls["left"].snapshot.engaged
+
+    _, recorder = await _run(setup, tmp_path, False, 5.0, discard_early)
+    assert recorder.report()["episodes"] == 0 and recorder.report()["discarded"] == 1
+    assert not (tmp_path / "meta/info.json").exists()

@@ -47,17 +47,22 @@ PRESS_N = 30.0
 
 
 @contextlib.asynccontextmanager
-async def viewer_daemon(setup: Setup) -> AsyncIterator[tuple[Daemon, RemoteSide]]:
+async def viewer_daemon(
+    setup: Setup, wrist: bool = False
+) -> AsyncIterator[tuple[Daemon, RemoteSide]]:
     """The daemon as `sparkd run --mode remote-fgc --backend sim` wires it, with the 640×480
-    test-pattern camera (far cheaper than rendering the scene), serving on a free port. The
+    test-pattern camera (far cheaper than rendering the scene) and, with `wrist`, a 320×240
+    one named `left_wrist`, serving on a free port. The
     page, Chromium and the daemon share two cores here: the leader's delay allowances are
     widened (0.25 s late, 0.3 s stale), so a starved renderer is not taken for a bad link; the
     allowances themselves are the remote daemon's and the impairment tests' to judge."""
     remote = RemoteParams(port=0, max_leader_delay_s=0.25)
     guard = setup.guard.model_copy(update={"leader_timeout_s": 0.3})
-    camera = TestPatternCamera(640, 480, 30.0)
+    cameras = {"front": TestPatternCamera(640, 480, 30.0)}
+    if wrist:
+        cameras["left_wrist"] = TestPatternCamera(320, 240, 30.0)
     loaded = setup.model_copy(update={"remote": remote, "guard": guard})
-    robot = simulated_robot(loaded, Mode.REMOTE_FGC, {"front": camera})
+    robot = simulated_robot(loaded, Mode.REMOTE_FGC, cameras)
     async with robot as r:
         yield r
 
@@ -213,6 +218,10 @@ async def test_the_operator_runs_a_trial_from_the_page_and_a_viewer_only_watches
             await page.evaluate("document.getElementById('recover').click()")
             await page.until("document.getElementById('message').textContent.includes("
                              "'no arm is in a protective stop')", 5.0, "the answer")  # fmt: skip
+            # This run records nothing: the discard key is answered so.
+            await page.send("Input.dispatchKeyEvent", type="keyDown", key="d", text="d")
+            await page.until("document.getElementById('message').textContent.includes("
+                             "'this run records nothing')", 5.0, "the answer")  # fmt: skip
             watcher = await browser.open(remote.signalling.page_url(Role.VIEWER))
             await watcher.until("window.sparkViewer?.hello", 10.0, "the viewer's hello")
             await watcher.until("document.getElementById('trial-task').textContent "
@@ -228,6 +237,31 @@ async def test_the_operator_runs_a_trial_from_the_page_and_a_viewer_only_watches
                              "=== 'none'", 5.0, "the page shows no trial")  # fmt: skip
             viewers = [x for x in remote.signalling.sessions if x.role is Role.VIEWER]
             assert viewers and all(x.refused_control == 0 for x in viewers)
+
+
+@pytest.mark.browser
+async def test_the_page_shows_each_camera_and_switches_the_main_view(setup: Setup) -> None:
+    async with (
+        viewer_daemon(setup, wrist=True) as (_, remote),
+        viewer_page(remote.signalling) as (_, page),
+    ):
+        size = "window.sparkViewer.summary().videoSize.join('x')"
+        await page.until(f"{size} === '640x480'", 10.0, "the front camera shown large")
+        views = await summary(page)
+        assert (views["views"], views["mainView"]) == (["front", "left_wrist"], "front")
+        # The other camera is a small view beside it, playing.
+        await page.until("(v => v && v.videoWidth === 320)(document.querySelector("
+                         "'#views figure[data-camera=left_wrist] video'))", 10.0,
+                         "the wrist camera's small view")  # fmt: skip
+        # A click on it makes it the main view, and the front camera the small one.
+        await page.evaluate("document.querySelector('#views figure').click()")
+        await page.until(f"{size} === '320x240'", 10.0, "the wrist camera shown large")
+        assert (await summary(page))["mainView"] == "left_wrist"
+        assert await page.evaluate("document.querySelector('#views figure')"
+                                   ".dataset.camera") == "front"  # fmt: skip
+        # V cycles back.
+        await page.send("Input.dispatchKeyEvent", type="keyDown", key="v", text="v")
+        await page.until(f"{size} === '640x480'", 10.0, "the front camera large again")
 
 
 @pytest.mark.browser

@@ -1,6 +1,7 @@
 """The `events` data channel: reliable, ordered JSON, one object per message, versioned.
 
-Peer → robot `heartbeat`, `estop` and (the operator's) `trial`, `recover` and `home`; robot → peer
+Peer → robot `heartbeat`, `estop` and (the operator's) `trial`, `recover`, `home` and `discard`;
+robot → peer
 `hello`, `status` (2 Hz, with the trial in progress), `heartbeat` (the answer, with `echo_us`)
 and `error`.
 Anything else, or a malformed object, raises `MessageError` (from
@@ -46,6 +47,13 @@ class Home(_Event):
     """Every arm not in a protective stop returns to its home pose, while its pedal is held."""
 
     type: Literal["home"] = "home"
+
+
+class Discard(_Event):
+    """Drop the recording's episode being recorded (the next engaged stretch or trial is
+    recorded anew), or, between episodes, the last one written."""
+
+    type: Literal["discard"] = "discard"
 
 
 class TrialCommand(_Event):
@@ -106,7 +114,7 @@ class Error(_Event):
 
 
 Event = Annotated[
-    Heartbeat | EStop | Recover | Home | TrialCommand | Hello | Status | Error,
+    Heartbeat | EStop | Recover | Home | Discard | TrialCommand | Hello | Status | Error,
     Field(discriminator="type"),
 ]
 _EVENT: TypeAdapter[Event] = TypeAdapter(Event)

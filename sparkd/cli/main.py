@@ -96,7 +96,8 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--out", type=Path, default=Path("bench"), help="folder of the results")
     trial = sub.add_parser("trial", help="trials and recovery of the daemon on this PC")
     trial.add_argument(
-        "action", choices=["start", "success", "fail", "abort", "recover", "home", "status"]
+        "action",
+        choices=["start", "success", "fail", "abort", "recover", "home", "discard", "status"],
     )
     trial.add_argument("task", nargs="?", default=None, help="start: the task")
     trial.add_argument("--operator", default="", help="start: who operates")

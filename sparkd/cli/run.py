@@ -94,7 +94,7 @@ async def run_daemon(args: argparse.Namespace) -> dict:
             await close()
         raise
     recorder = None if args.record is None else attach_recorder(
-        daemon, args.record, args.fps, args.record_task, trials if by_trials else None, cameras,
+        daemon, args.record, args.fps, args.record_task, trials, by_trials, cameras,
         {name: camera.size for name, camera in setup.cameras.items()},
     )  # fmt: skip
     if args.control_socket != "off":

@@ -1,5 +1,6 @@
-"""`sparkd trial start TASK | success | fail | abort | recover | home | status`: the daemon here
-asked over its control socket; the answer printed, exit 0 if it did it, 1 if it refused."""
+"""`sparkd trial start TASK | success | fail | abort | recover | home | discard | status`: the
+daemon here asked over its control socket; the answer printed, exit 0 if it did it, 1 if it
+refused."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from sparkd.trials.control_socket import ask, default_path
 def run_trial(args: argparse.Namespace) -> int:
     if args.action == "start" and not args.task:
         raise ConfigError("sparkd trial start needs the task: sparkd trial start TASK")
-    if args.action in ("recover", "home", "status"):
+    if args.action in ("recover", "home", "discard", "status"):
         request: dict[str, object] = {"type": args.action}
     else:
         request = {"type": "trial", "action": args.action}

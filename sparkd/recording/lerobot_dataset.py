@@ -115,6 +115,21 @@ class DatasetWriter:
         self._write_meta()
         return episode
 
+    def remove_last(self) -> int:
+        """Drop the last episode; its index. The metadata goes first, then its files: a crash
+        between them leaves files beyond the episodes, which nothing reads."""
+        if not self.episodes:
+            raise DatasetError("the dataset has no episode to drop")
+        row = self.episodes.pop()
+        self._write_meta()
+        chunk, file = int(row["data/chunk_index"]), int(row["data/file_index"])  # type: ignore[call-overload]
+        paths = [DATA_PATH.format(chunk_index=chunk, file_index=file)]
+        paths += [VIDEO_PATH.format(video_key=k, chunk_index=chunk, file_index=file)
+                  for k in self.videos]  # fmt: skip
+        for path in paths:
+            (self.root / path).unlink(missing_ok=True)
+        return int(row["episode_index"])  # type: ignore[call-overload]
+
     def _column(self, name: str, values: np.ndarray) -> pa.Array:
         """LeRobot's column of a feature: a scalar for shape [1], else a fixed-size list."""
         dtype = np.dtype(str(self.features[name]["dtype"]))

@@ -20,9 +20,12 @@ from sparkd.control.arm_control import ArmControl
 from sparkd.recording.features import IMAGES, frame
 from sparkd.recording.lerobot_dataset import DatasetWriter, EpisodeVideo
 from sparkd.recording.video_stream import VideoStream
-from sparkd.trials.service import Trials
+from sparkd.trials.service import TrialError, Trials
 
 log = logging.getLogger(__name__)
+
+_DROP_LAST = "drop the last episode"
+"""The writer thread's order to remove the last episode written."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,14 +70,22 @@ class Recorder:
         self._frames: list[dict[str, np.ndarray]] = []
         self._episode: tuple[str, str] | None = None
         """What the episode being recorded is (a trial's id, or "engaged") and its task."""
-        self._queue: queue.Queue[Episode | None] = queue.Queue()
+        self._skipped: tuple[str, str] | None = None
+        """An episode the operator discarded while it ran: not recorded until it ends."""
+        self._queued = len(writer.episodes)
+        """Episodes written or on their way: the next one's index."""
+        self._queue: queue.Queue[Episode | str | None] = queue.Queue()
+        """Episodes to write, and `_DROP_LAST`, in order."""
         self._thread = threading.Thread(target=self._write, name="recorder", daemon=True)
         self._thread.start()
 
     def tick(self, now_s: float) -> None:
         if self.failure is not None:
             return
-        episode = self._now()
+        now = self._now()
+        if now is None or now != self._skipped:
+            self._skipped = None
+        episode = None if now == self._skipped else now
         if episode != self._episode:
             if self._episode is not None:
                 self._end_episode()
@@ -99,6 +110,23 @@ class Recorder:
         self._thread.join()
         for _, stream in self.cameras.values():
             stream.close()
+
+    def discard(self) -> str:
+        """The operator's discard: the episode being recorded is dropped (and the stretch or
+        trial it belongs to is not recorded), or, between episodes, the last one written."""
+        if self.failure is not None:
+            raise TrialError(f"the recording stopped ({self.failure})")
+        if self._episode is not None:
+            self._drop_current()
+            self._skipped, self._episode = self._episode, None
+            return "the episode being recorded"
+        if self._queued == 0:
+            raise TrialError("no episode recorded yet")
+        self._queued -= 1
+        self.discarded += 1
+        self._queue.put(_DROP_LAST)
+        log.warning("recording: episode %d discarded by the operator", self._queued)
+        return f"episode {self._queued}"
 
     def wait_written(self, episodes: int, timeout_s: float) -> bool:
         """Wait (in a thread) until `episodes` episodes are on disk; False on timeout."""
@@ -140,16 +168,44 @@ class Recorder:
         finished = [] if self.trials is None else self.trials.finished
         record = next((t for t in reversed(finished) if t.id == key), None)
         if record is not None and record.outcome == "abort":
-            self.discarded += 1
+            self._drop_current()
             log.warning("recording: trial %s aborted, its episode discarded", key)
-            for _, stream in self.cameras.values():
-                stream.discard()
         else:
             videos = {IMAGES + name: stream.end() for name, (_, stream) in self.cameras.items()}
             self._queue.put(Episode(frames, task, videos))
+            self._queued += 1
+
+    def _drop_current(self) -> None:
+        self._frames = []
+        self.discarded += 1
+        for _, stream in self.cameras.values():
+            stream.discard()
+
+    def _drop_last(self) -> None:
+        if self.failure is not None:
+            return
+        try:
+            index = self.writer.remove_last()
+        except Exception as e:  # the disk: the recording ends, as for a write
+            self._fail(e, "the last episode could not be dropped")
+            return
+        with self._progress:
+            self.written -= 1
+            self._progress.notify_all()
+        log.info("recording: episode %d dropped", index)
+
+    def _fail(self, error: Exception, what: str) -> None:
+        self.failure = error
+        self.failed.set()
+        log.error("recording stopped: %s (%s: %s); the dataset holds the %d episodes before it",
+                  what, type(error).__name__, error, len(self.writer.episodes))  # fmt: skip
 
     def _write(self) -> None:
         while (episode := self._queue.get()) is not None:
+            if episode == _DROP_LAST:
+                self._drop_last()
+                continue
+            assert isinstance(episode, Episode)
             if self.failure is not None:
                 _drop_videos(episode)
                 continue
@@ -160,11 +216,7 @@ class Recorder:
                 index = self.writer.add_episode(columns, episode.task, videos)
             except Exception as e:  # any failure ends the recording, never the arms
                 _drop_videos(episode)
-                self.failure = e
-                self.failed.set()
-                log.error("recording stopped: episode %d could not be written (%s: %s); the "
-                          "dataset holds the %d episodes before it", len(self.writer.episodes),
-                          type(e).__name__, e, len(self.writer.episodes))  # fmt: skip
+                self._fail(e, f"episode {len(self.writer.episodes)} could not be written")
                 continue
             with self._progress:
                 self.written += 1

@@ -10,13 +10,13 @@ import termios
 import tty
 from collections.abc import Iterator
 
-from drivers.wire.channel_events import EStop, Event, Home, Recover, TrialCommand
+from drivers.wire.channel_events import Discard, EStop, Event, Home, Recover, TrialCommand
 from sparkd.remote.operator_bridge import OperatorBridge
 
 KEYS = {"t": "start", "s": "success", "f": "fail", "a": "abort", "r": "recover", "h": "home",
-        "e": "estop", " ": "estop"}  # fmt: skip
+        "d": "discard", "e": "estop", " ": "estop"}  # fmt: skip
 """Key → what it asks the robot."""
-_PLAIN = {"recover": Recover, "home": Home, "estop": EStop}
+_PLAIN = {"recover": Recover, "home": Home, "discard": Discard, "estop": EStop}
 """The requests that carry nothing but their type."""
 
 

@@ -17,6 +17,7 @@ from drivers.remote.glove import RemoteGlove
 from drivers.remote.leader import RemoteLeaders
 from drivers.wire.channel_events import (
     ArmStatus,
+    Discard,
     Error,
     EStop,
     Event,
@@ -145,7 +146,7 @@ class RemoteSide:
                 cause = "operator_estop" if session.role is Role.OPERATOR else "viewer_estop"
                 self.trials.estop(cause)
             self.leaders.estop()
-        elif isinstance(event, TrialCommand | Recover | Home):
+        elif isinstance(event, TrialCommand | Recover | Home | Discard):
             self._request(session, event)
 
     def _request(self, session: PeerSession, request: Request) -> None:

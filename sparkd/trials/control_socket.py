@@ -19,7 +19,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-from drivers.wire.channel_events import Home, Recover, TrialCommand
+from drivers.wire.channel_events import Discard, Home, Recover, TrialCommand
 from drivers.wire.validation import first_error
 from sparkd.control.daemon import Daemon
 from sparkd.setup.config import ConfigError
@@ -36,7 +36,7 @@ class StatusRequest(BaseModel):
 
 
 SocketRequest = Annotated[
-    TrialCommand | Recover | Home | StatusRequest, Field(discriminator="type")
+    TrialCommand | Recover | Home | Discard | StatusRequest, Field(discriminator="type")
 ]
 _REQUEST: TypeAdapter[SocketRequest] = TypeAdapter(SocketRequest)
 

@@ -12,6 +12,7 @@ import logging
 import re
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Protocol
 
 from drivers.wire.channel_events import TrialStatus
 from sparkd.control.arm_control import ArmControl
@@ -34,6 +35,15 @@ class TrialError(ValueError):
     """A trial request that cannot be done now, with the reason for whoever asked."""
 
 
+class Episodes(Protocol):
+    """A recording's episodes, as an operator's `discard` reaches them."""
+
+    def discard(self) -> str:
+        """Drop the episode being recorded, or else the last one written; what was dropped.
+        TrialError where there is nothing to drop."""
+        ...
+
+
 class Trials:
     """Trials of the arms `controls` in `mode` on the daemon's `clock`, written to `file`
     (None: kept in memory only)."""
@@ -46,6 +56,8 @@ class Trials:
         self.finished: list[TrialRecord] = []
         self.default_task: str | None = None
         """The task a start that names none is of (the simulated bench's `--task`)."""
+        self.episodes: Episodes | None = None
+        """The recording (`sparkd run --record`), which an operator's `discard` drops from."""
         self.task_done: Callable[[], bool] | None = None
         """The simulated bench's check of `default_task` (asked every tick while a trial of
         it runs): done ends the trial as a success."""

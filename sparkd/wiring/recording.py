@@ -29,13 +29,15 @@ def attach_recorder(
     root: Path,
     fps: int,
     task: str,
-    trials: Trials | None,
+    trials: Trials,
+    by_trials: bool,
     cameras: dict[str, Camera],
     sizes: dict[str, tuple[int, int]],
 ) -> Recorder:
     """Record `daemon`'s arms and `cameras` (their pictures `sizes`: width, height) into the
-    dataset at `root`, before it starts: an episode per trial of `trials`, or (None) per
-    stretch with an arm engaged, of `task`."""
+    dataset at `root`, before it starts: an episode per trial of `trials` (`by_trials`), or
+    per stretch with an arm engaged, of `task`. The operator's discard reaches it through
+    `trials`."""
     features = feature_info(tuple(daemon.controls), {n: sizes[n] for n in cameras}, fps)
     try:
         writer = DatasetWriter(root, fps, features, ROBOT_TYPE)
@@ -45,8 +47,9 @@ def attach_recorder(
     # On the simulated clock nothing waits on the real one: every picture is kept.
     backlog_s = None if isinstance(daemon.clock, SimClock) else BACKLOG_S
     streams = {n: (c, VideoStream(n, sizes[n], fps, backlog_s)) for n, c in cameras.items()}
-    recorder = Recorder(daemon.controls, writer, task, trials,
+    recorder = Recorder(daemon.controls, writer, task, trials if by_trials else None,
                         dict if haptics is None else lambda: haptics.levels, streams)  # fmt: skip
+    trials.episodes = recorder
     daemon.add_loop("record", recorder.period_s, recorder.tick)
 
     async def close() -> None:

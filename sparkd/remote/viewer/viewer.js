@@ -27,6 +27,7 @@ const SILENT_MS = 2000; // status comes at 2 Hz: this long without an event is a
 const GIVE_UP_MS = 3000; // silent this long: the link is taken for lost (aiortc says so only after ~30 s)
 const RETRY_MS = 2000; // a lost or refused link is tried again this often, as long as wanted
 const FINAL_REFUSALS = [401, 403, 413, 415]; // a bad token or request: trying again cannot help
+const MAX_VIEWS = 4; // video sections offered: the robot fills one per camera, in its order
 const REFRESH_MS = 100; // the figures on screen; the data behind them is kept at full rate
 const CLOCK_SAMPLES = 16;
 const FRAME_RECORDS = 4096;
@@ -265,6 +266,8 @@ class LeaderArm {
 class Viewer {
   constructor() {
     this.video = $("video");
+    this.views = []; // per camera, in the robot's order: {name, stream}
+    this.mainView = 0; // the camera shown large; the others are small views below it
     this.canvas = document.createElement("canvas");
     Object.assign(this.canvas, { width: STAMP_WIDTH, height: STAMP_HEIGHT });
     this.strip = this.canvas.getContext("2d", { willReadFrequently: true });
@@ -325,7 +328,8 @@ class Viewer {
     this.setLink("connecting", "connecting…");
     const pc = new RTCPeerConnection({ iceServers: [] });
     this.pc = pc;
-    pc.addTransceiver("video", { direction: "recvonly" });
+    for (let i = 0; i < MAX_VIEWS; i++) pc.addTransceiver("video", { direction: "recvonly" });
+    this.views = [];
     const fast = { negotiated: true, ordered: false, maxRetransmits: 0 };
     this.channels = {
       leader: pc.createDataChannel("leader", { ...fast, id: 0 }),
@@ -355,6 +359,10 @@ class Viewer {
       else this.scheduleRetry();
       return false;
     }
+    // The cameras in the answer's video sections' order (each section's transceiver is ours,
+    // in the order added): set before the answer is applied, whose tracks come with it.
+    this.views = (answer.cameras ?? []).map((name) => ({ name, stream: null }));
+    this.mainView = 0;
     await pc.setRemoteDescription(answer);
     this.role = role;
     this.setLink("connected", `${role}: waiting for the robot`);
@@ -406,8 +414,42 @@ class Viewer {
   onTrack(e) {
     const receiver = e.receiver;
     if ("jitterBufferTarget" in receiver) receiver.jitterBufferTarget = 0; // newest frame first
-    this.video.srcObject = new MediaStream([e.track]);
-    this.video.play().catch(() => {}); // muted autoplay is allowed; a refusal shows as no video
+    const index = this.pc.getTransceivers().indexOf(e.transceiver);
+    if (index < 0 || index >= this.views.length) return; // a section the robot left empty
+    this.views[index].stream = new MediaStream([e.track]);
+    this.showViews();
+  }
+
+  /** Show camera `index` large and the others small; a click on a small one swaps it in. */
+  showView(index) {
+    if (index < 0 || index >= this.views.length) return;
+    this.mainView = index;
+    this.showViews();
+  }
+
+  showViews() {
+    const main = this.views[this.mainView];
+    if (main?.stream && this.video.srcObject !== main.stream) {
+      this.video.srcObject = main.stream;
+      this.video.play().catch(() => {}); // muted autoplay is allowed; a refusal shows as no video
+    }
+    $("main-view").textContent = main ? main.name : "";
+    const small = this.views.flatMap((view, index) => {
+      if (index === this.mainView || !view.stream) return [];
+      const video = Object.assign(document.createElement("video"), {
+        muted: true, autoplay: true, playsInline: true, srcObject: view.stream,
+      });
+      const figure = document.createElement("figure");
+      figure.dataset.camera = view.name;
+      figure.title = `show ${view.name} large (V cycles)`;
+      figure.append(video, Object.assign(document.createElement("figcaption"), {
+        textContent: view.name,
+      }));
+      figure.addEventListener("click", () => this.showView(index));
+      video.play().catch(() => {});
+      return [figure];
+    });
+    $("views").replaceChildren(...small);
   }
 
   startTimers() {
@@ -560,6 +602,11 @@ class Viewer {
     this.request("home", event("home"), ": press and hold a pedal to move that arm home");
   }
 
+  /** Drop the recording's episode being recorded (or else the last one written). */
+  discard() {
+    this.request("discard", event("discard"), "");
+  }
+
   /** One of the operator's requests (`what`, the event `text`), and whether it went; a
    * viewer's page sends none (the robot would refuse it). */
   request(what, text, hint) {
@@ -672,12 +719,16 @@ class Viewer {
       totalVideoFrames: quality.totalVideoFrames,
       droppedVideoFrames: quality.droppedVideoFrames,
       videoSize: [this.video.videoWidth, this.video.videoHeight],
+      views: this.views.map((v) => v.name),
+      mainView: this.views[this.mainView]?.name ?? null,
     };
   }
 }
 
 /** The operator's keys for the trial panel (besides Esc, the e-stop). */
-const TRIAL_KEYS = { t: "start", s: "success", f: "fail", a: "abort", r: "recover", h: "home" };
+const TRIAL_KEYS = {
+  t: "start", s: "success", f: "fail", a: "abort", r: "recover", h: "home", d: "discard",
+};
 
 /** This page's clock [µs]: `performance.now()`, monotonic like the robot's. */
 const nowUs = () => performance.now() * 1000;
@@ -719,13 +770,16 @@ function start() {
   }
   $("recover").addEventListener("click", () => viewer.recover());
   $("home").addEventListener("click", () => viewer.home());
+  $("discard").addEventListener("click", () => viewer.discard());
   document.addEventListener("keydown", (e) => {
     if (e.key === "Escape" && viewer.canStop()) viewer.estop();
     // Letters act only outside the page's fields, so typing a task name never ends a trial.
     if (e.target instanceof HTMLInputElement || e.target instanceof HTMLSelectElement) return;
+    if (e.key.toLowerCase() === "v") viewer.showView((viewer.mainView + 1) % viewer.views.length);
     const keyed = TRIAL_KEYS[e.key.toLowerCase()];
     if (keyed === "recover") viewer.recover();
     else if (keyed === "home") viewer.home();
+    else if (keyed === "discard") viewer.discard();
     else if (keyed) viewer.trial(keyed);
   });
   window.addEventListener("pagehide", () => viewer.close());
