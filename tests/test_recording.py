@@ -23,16 +23,11 @@ from sparkd.recording.dataset_view import DatasetView
 from sparkd.recording.features import feature_info
 from sparkd.recording.lerobot_dataset import DatasetError, DatasetWriter
 from sparkd.setup.config import Setup
-from sparkd.setup.modes import Mode
 from sparkd.timing.clock import SimClock
 from sparkd.trials.requests import carry_out
 from sparkd.trials.service import TrialError
-from sparkd.wiring.leaders import make_leaders
-from sparkd.wiring.recording import attach_recorder
-from sparkd.wiring.robot import build_sim
-from sparkd.wiring.trials import attach_trials
-from tests.support.cameras import CountingCamera
 from tests.support.recorder import Recorder as TickRecorder
+from tests.support.recording import record_sim
 from tests.support.video import frame_number
 
 REPO = Path(__file__).resolve().parent.parent
@@ -112,29 +107,10 @@ def test_a_folder_is_carried_on_only_with_its_own_settings_and_past_a_crash(
         DatasetWriter(tmp_path, 30, FEATURES, "r")
 
 
-async def _run(setup: Setup, root: Path, by_trials: bool, until_s: float, script=None,  # type: ignore[no-untyped-def]
-               cameras: dict[str, tuple[int, int]] | None = None):  # fmt: skip
-    """The daemon on the simulated clock with the demo leader, recording into `root` with a
-    `CountingCamera` of each of `cameras`' sizes, until `until_s` (`script` drives it first)."""
-    clock = SimClock()
-    daemon = build_sim(setup, clock, make_leaders("scripted:demo", setup, clock)[0])
-    trials = attach_trials(daemon, Mode.LOCAL, None)
-    sizes = cameras or {}
-    counting = {n: CountingCamera(*s) for n, s in sizes.items()}
-    recorder = attach_recorder(daemon, root, 30, "follow the demo", trials, by_trials, counting,
-                               sizes)  # fmt: skip
-    daemon.start()
-    if script is not None:
-        await script(clock, trials, recorder, daemon)
-    await clock.run_until(until_s)
-    await daemon.shutdown()
-    return daemon, recorder
-
-
 async def test_an_engaged_stretch_is_an_episode_of_the_control_ticks(
     setup: Setup, tmp_path: Path
 ) -> None:
-    daemon, recorder = await _run(setup, tmp_path, by_trials=False, until_s=5.0)
+    daemon, recorder = await record_sim(setup, tmp_path, by_trials=False, until_s=5.0)
     assert recorder.report() | {"frames": 0} == {"episodes": 1, "discarded": 0, "frames": 0,
                                                   "frames_dropped": 0, "failure": None}  # fmt: skip
     data = _data(tmp_path)
@@ -178,7 +154,7 @@ async def test_each_trial_is_an_episode_and_an_aborted_one_is_discarded(
             if outcome is not None:
                 trials.finish(outcome)
 
-    _, recorder = await _run(setup, tmp_path, True, 6.0, trials_of)
+    _, recorder = await record_sim(setup, tmp_path, True, 6.0, trials_of)
     # "d" was running at the end: written as incomplete, its episode kept.
     assert recorder.report()["episodes"] == 3 and recorder.report()["discarded"] == 1
     tasks = pq.read_table(tmp_path / "meta/tasks.parquet").to_pydict()["task"]
@@ -208,7 +184,7 @@ async def test_a_failing_disk_ends_the_recording_and_the_arms_go_on(
         after = [c.telemetry.engaged_ticks for c in daemon.controls.values()]
         assert [b - a for a, b in zip(engaged, after, strict=True)] == [450, 450]
 
-    _, recorder = await _run(setup, tmp_path, True, 5.0, blocked)
+    _, recorder = await record_sim(setup, tmp_path, True, 5.0, blocked)
     report = recorder.report()
     assert report["episodes"] == 1 and "IsADirectoryError" in str(report["failure"])
     info = json.loads((tmp_path / "meta/info.json").read_text())
@@ -227,7 +203,7 @@ async def test_each_camera_is_a_video_of_one_picture_per_frame(
             await clock.run_until(at_s)
             trials.finish(outcome)
 
-    _, recorder = await _run(setup, tmp_path, True, 3.0, trials_of, cameras)
+    _, recorder = await record_sim(setup, tmp_path, True, 3.0, trials_of, cameras)
     assert recorder.report()["frames_dropped"] == 0
     info = json.loads((tmp_path / "meta/info.json").read_text())
     assert info["video_path"] == (
@@ -292,7 +268,7 @@ async def test_lerobots_own_loader_reads_the_episodes_videos_and_the_leaders_act
             await clock.run_until(at_s)
             trials.finish("success")
 
-    await _run(setup, root, True, 2.5, two_trials, {"front": (320, 240)})
+    await record_sim(setup, root, True, 2.5, two_trials, {"front": (320, 240)})
     read = _read_with_lerobot(root, [0, 29, 30, 59], tmp_path)
     assert (read["episodes"], read["frames"], read["fps"]) == (2, 60, 30)
     assert read["cameras"] == ["observation.images.front"]
@@ -334,7 +310,7 @@ async def test_a_writer_killed_mid_episode_leaves_the_episodes_before_it_to_lero
         await clock.run_until(2.1)  # the recorder's next frame ends the episode
         assert await asyncio.to_thread(recorder.failed.wait, 30.0)
 
-    _, recorder = await _run(setup, root, True, 2.5, killed, {"front": (320, 240)})
+    _, recorder = await record_sim(setup, root, True, 2.5, killed, {"front": (320, 240)})
     report = recorder.report()
     assert report["episodes"] == 1 and "video encoder went away" in str(report["failure"])
     read = _read_with_lerobot(root, [0, 29], tmp_path)
@@ -360,7 +336,7 @@ async def test_the_operators_discard_drops_the_episode_being_recorded_or_else_th
         await clock.run_until(3.1)
         said.append(carry_out(Discard(), trials, daemon))  # between episodes: "c" goes
 
-    _, recorder = await _run(setup, tmp_path, True, 3.5, discards, {"front": (320, 240)})
+    _, recorder = await record_sim(setup, tmp_path, True, 3.5, discards, {"front": (320, 240)})
     assert said == [{"discarded": "the episode being recorded"}, {"discarded": "episode 1"}]
     report = recorder.report()
     assert (report["episodes"], report["discarded"]) == (1, 2)
@@ -387,6 +363,6 @@ async def test_a_stretch_discarded_while_it_runs_is_not_recorded_for_the_rest_of
         await clock.run_until(4.9)
         assert daemon.controls["left"].snapshot.engaged
 
-    _, recorder = await _run(setup, tmp_path, False, 5.0, discard_early)
+    _, recorder = await record_sim(setup, tmp_path, False, 5.0, discard_early)
     assert recorder.report()["episodes"] == 0 and recorder.report()["discarded"] == 1
     assert not (tmp_path / "meta/info.json").exists()

@@ -68,6 +68,21 @@ def _parser() -> argparse.ArgumentParser:
                      help="--record: frames per second (default 30)")  # fmt: skip
     run.add_argument("--record-task", default="teleoperation", metavar="TEXT",
                      help="--record: the task of episodes that are no trial's")  # fmt: skip
+    replay = sub.add_parser("replay", help="play a recorded episode back on the arms")
+    replay.add_argument("root", type=Path, metavar="DIR", help="the dataset (--record's folder)")
+    replay.add_argument("--episode", type=int, default=0, help="the episode's index")
+    replay.add_argument("--speed", type=_speed, default=1.0, metavar="0.1…2",
+                        help="the episode's pace times this (default 1)")  # fmt: skip
+    replay.add_argument("--config", type=Path, default=DEFAULT_SETUP, help="setup TOML file")
+    replay.add_argument("--backend", choices=["sim", "ur"], default="sim")
+    replay.add_argument("--clock", choices=["sim", "real"], default="real", help="time source")
+    replay.add_argument("--pedal", default=None, metavar="held|serial[:PORTS]",
+                        help="what must be held for the arms to move: the SPARK leaders' "
+                        "pedals (serial), or, on the sim backend only, held (the default "
+                        "there)")  # fmt: skip
+    replay.add_argument("--calibration", type=Path, default=None, help="leader calibration")
+    replay.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    replay.add_argument("--report", type=Path, default=None, help="write the run report (JSON)")
     op = sub.add_parser("operator", help="the operator's bridge: local leaders to a remote robot")
     op.add_argument("--robot", required=True, help="the robot's URL (http[s]://host:port)")
     op.add_argument("--token-file", type=Path, default=None, help="the operator token")
@@ -146,6 +161,17 @@ def _fps(text: str) -> int:
     return int(text)
 
 
+def _speed(text: str) -> float:
+    """`--speed`: a replay's pace, 0.1 … 2 times the recorded one."""
+    try:
+        speed = float(text)
+    except ValueError:
+        speed = float("nan")
+    if not 0.1 <= speed <= 2.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: a pace 0.1 … 2 times the recorded one")
+    return speed
+
+
 def main(argv: list[str] | None = None) -> int:
     """`sparkd [COMMAND] ...`: 0 on success, 2 for a bad setting or argument, 1 for a failure
     at run time (the arms were stopped first)."""
@@ -197,6 +223,25 @@ def main(argv: list[str] | None = None) -> int:
 
             hosts = None if args.hosts is None else args.hosts.split(",")
             asyncio.run(serve_ur(load_setup(args.config), hosts, args.duration))
+        elif args.command == "replay":
+            if args.clock == "sim" and args.backend == "ur":
+                raise ConfigError("--backend ur runs on real arms: it needs --clock real")
+            from sparkd.cli.replay import prepare_replay
+            from sparkd.cli.run import summary
+
+            args.pedal = args.pedal or ("held" if args.backend == "sim" else "serial")
+
+            async def replay() -> dict:  # type: ignore[type-arg]
+                return await (await prepare_replay(args)).run(args)
+
+            result = asyncio.run(replay())
+            if args.report is not None:
+                args.report.write_text(json.dumps(result, indent=2) + "\n")
+            replayed = result["replay"]
+            print(summary(result))
+            ending = "played to the end" if replayed["complete"] else "NOT played to the end"
+            print(f"episode {replayed['episode']}: {ending}")
+            return 0 if replayed["complete"] else 1
         elif args.command == "sim":
             from sparkd.cli.emulators import run_emulators
 

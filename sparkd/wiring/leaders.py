@@ -46,6 +46,13 @@ def _hold(start_q: np.ndarray, pedal: bool) -> LeaderScript:
     )
 
 
+def held_pedals(setup: Setup, clock: Clock) -> dict[str, LeaderArm]:
+    """Each arm's pedal pressed from 0.5 s on and held (its joints unused): the simulated
+    bench's stand-in for an operator's hold, in `sparkd replay --pedal held`."""
+    return {m.name: ScriptedLeader(_hold(np.array(m.start_q_rad), pedal=True), clock)
+            for m in setup.scene.arms}  # fmt: skip
+
+
 def scripts(name: str, setup: Setup) -> dict[str, LeaderScript]:
     """The leader script of each arm for `scripted:NAME`."""
     chain = DHChain(setup.robot)
