@@ -25,7 +25,7 @@ CLIENT = textwrap.dedent(
     """
     import json, socket, sys, time
     import rtde_receive
-    frozen_at = None
+    frozen_at, settled = None, None
     names = ["timestamp", "actual_q", "actual_qd", "actual_TCP_force", "safety_mode",
              "safety_status_bits", "runtime_state", "robot_mode"]
     r = rtde_receive.RTDEReceiveInterface(sys.argv[1], 500.0, names)
@@ -38,12 +38,14 @@ CLIENT = textwrap.dedent(
         if freeze_s and time.monotonic() > freeze:  # the fault port freezes the controller
             socket.create_connection((sys.argv[1], 30099)).sendall(b"freeze\\n")
             frozen_at, freeze_s = r.getTimestamp(), 0.0
+        elif frozen_at is not None and settled is None and time.monotonic() > freeze + 0.25:
+            settled = stamps[-1]  # well after the freeze took effect
         time.sleep(0.005)
     print(json.dumps({
         "q": r.getActualQ(), "qd": r.getActualQd(), "safety": r.getSafetyMode(),
         "runtime": r.getRuntimeState(), "mode": r.getRobotMode(), "first": first,
         "last": stamps[-1], "distinct": len(set(stamps)), "connected": r.isConnected(),
-        "frozen_at": frozen_at,
+        "frozen_at": frozen_at, "settled": settled,
     }))
     """
 )
@@ -83,9 +85,11 @@ def test_the_unmodified_receive_client_connects_and_streams(controller: str, set
 def test_a_frozen_controller_leaves_the_client_reading_the_last_package(controller: str) -> None:
     got = client(controller, 1.0, freeze_s=0.5)
     # The stream stopped; the client still says it is connected and serves the last package
-    # forever: only a timestamp that stops advancing tells.
+    # forever: only a timestamp that stops advancing tells. (The freeze takes effect a few
+    # packages after it was asked, later on a busy host.)
     assert got["connected"] is True
-    assert got["last"] == pytest.approx(got["frozen_at"], abs=0.01)
+    assert got["last"] == got["settled"]
+    assert 0.0 <= got["last"] - got["frozen_at"] < 0.1
 
 
 def test_field_types_follow_ur_rtde_and_packages_carry_their_size() -> None:

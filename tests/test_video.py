@@ -94,34 +94,25 @@ async def test_a_peer_gets_a_camera_per_video_section_in_order_and_their_names()
         await asyncio.gather(*drawing, return_exceptions=True)
 
 
-async def test_the_wrist_camera_moves_with_its_gripper(setup: Setup) -> None:
+@pytest.mark.parametrize(
+    ("view", "turn_rad", "least_change"),
+    [
+        # The left arm turns every joint: the front view of the bench changes.
+        ("front", [0.6] * 6, 1.0),
+        # Only its wrist turns: the front view would barely change, the wrist's view swings.
+        ("left/wrist", [0.0, 0.0, 0.0, 0.0, 0.0, 1.2], 5.0),
+    ],
+)
+async def test_a_scene_camera_renders_the_bench_off_the_loop_as_the_arm_moves(
+    setup: Setup, view: str, turn_rad: list[float], least_change: float
+) -> None:
     world = World(setup.robot, setup.scene)
     mujoco.mj_forward(world.model, world.data)
-    camera = SceneCamera(setup.robot, setup.scene, world.data, "left/wrist", (160, 120), 10.0)
+    camera = SceneCamera(setup.robot, setup.scene, world.data, view, (160, 120), 10.0)
     task = asyncio.create_task(camera.run())
     try:
         first = await asyncio.wait_for(camera.next_frame(0.0), 30.0)
-        # Only the wrist turns: the front view would barely change, the wrist's view swings.
-        q = np.array(setup.scene.arms[0].start_q_rad)
-        q[5] += 1.2
-        world.arms["left"].reset(q)
-        mujoco.mj_forward(world.model, world.data)
-        turned = await asyncio.wait_for(camera.next_frame(asyncio.get_running_loop().time()), 30.0)
-    finally:
-        task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await task
-    assert first.image.std() > 10  # the table and the fingers, not a blank
-    assert np.abs(turned.image.astype(int) - first.image.astype(int)).mean() > 5.0
-
-
-async def test_the_scene_camera_renders_the_bench_off_the_loop(setup: Setup) -> None:
-    world = World(setup.robot, setup.scene)
-    camera = SceneCamera(setup.robot, setup.scene, world.data, "front", (160, 120), 10.0)
-    task = asyncio.create_task(camera.run())
-    try:
-        first = await asyncio.wait_for(camera.next_frame(0.0), 30.0)
-        world.arms["left"].reset(np.array(setup.scene.arms[0].start_q_rad) + 0.6)
+        world.arms["left"].reset(np.array(setup.scene.arms[0].start_q_rad) + turn_rad)
         mujoco.mj_forward(world.model, world.data)
         moved = await asyncio.wait_for(camera.next_frame(asyncio.get_running_loop().time()), 30.0)
     finally:
@@ -130,5 +121,4 @@ async def test_the_scene_camera_renders_the_bench_off_the_loop(setup: Setup) -> 
             await task
     assert camera.backend in ("egl", "osmesa")
     assert first.image.shape == (120, 160, 3) and first.image.std() > 10  # a picture, not a fill
-    # The left arm turned 0.6 rad on every joint: the picture changed.
-    assert np.abs(moved.image.astype(int) - first.image.astype(int)).mean() > 1.0
+    assert np.abs(moved.image.astype(int) - first.image.astype(int)).mean() > least_change

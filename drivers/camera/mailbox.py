@@ -19,11 +19,14 @@ class FrameMailbox:
         self._loop = loop
         self.frame: CameraFrame | None = None
         """The newest frame, None before the first."""
+        self.count = 0
+        """Frames put so far."""
         self._changed = asyncio.Event()
 
     def put(self, frame: CameraFrame) -> None:
         """From the event loop's thread."""
         self.frame = frame
+        self.count += 1
         self._changed.set()
 
     def put_threadsafe(self, frame: CameraFrame) -> None:
@@ -50,3 +53,8 @@ class MailboxCamera:
 
     def latest(self) -> CameraFrame | None:
         return self._mailbox.frame
+
+    @property
+    def delivered(self) -> int:
+        """Frames the camera has handed over so far."""
+        return self._mailbox.count

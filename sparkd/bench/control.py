@@ -17,6 +17,7 @@ from pathlib import Path
 
 from sparkd.bench.browser import bench_browser_latency
 from sparkd.bench.force import bench_force
+from sparkd.bench.record import bench_record
 from sparkd.bench.remote import bench_remote
 from sparkd.bench.serial import bench_serial
 from sparkd.bench.ur import bench_ur
@@ -39,11 +40,6 @@ def machine() -> str:
     except OSError:
         pass
     return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
-
-
-def _entry(samples: Samples, unit: str = "us") -> dict[str, object]:
-    s = samples.summary(1e6)
-    return {"unit": unit, "p50": s["p50"], "p99": s["p99"], "n": s["n"]}
 
 
 async def _sleep_loop(period_s: float, duration_s: float) -> Samples:
@@ -83,8 +79,8 @@ async def _knot(setup: Setup, duration_s: float) -> dict[str, dict[str, object]]
         began = time.perf_counter()
         monitor.result()
         checks.record(time.perf_counter() - began)
-    return {"sim.step_us.knot": _entry(daemon.loops[0].work_time),
-            "task.check_us.knot": _entry(checks)}  # fmt: skip
+    return {"sim.step_us.knot": daemon.loops[0].work_time.entry(),
+            "task.check_us.knot": checks.entry()}  # fmt: skip
 
 
 async def _measure(config: Path, duration_s: float) -> dict[str, dict[str, object]]:
@@ -95,15 +91,15 @@ async def _measure(config: Path, duration_s: float) -> dict[str, dict[str, objec
     forced = (await _daemon_run(with_follower(setup, "force"), duration_s)).control_loop
     baseline = await _sleep_loop(control.period_s, min(duration_s, 3.0))
     return {
-        "control.tick_period_us": _entry(control.period),
-        "control.tick_work_us": _entry(control.work_time),
+        "control.tick_period_us": control.period.entry(),
+        "control.tick_work_us": control.work_time.entry(),
         "control.overruns": {"unit": "count", "value": control.overruns},
-        "control.tick_period_us.force": _entry(forced.period),
-        "control.tick_work_us.force": _entry(forced.work_time),
+        "control.tick_period_us.force": forced.period.entry(),
+        "control.tick_work_us.force": forced.work_time.entry(),
         "control.overruns.force": {"unit": "count", "value": forced.overruns},
-        "sim.step_us": _entry(world.work_time),
+        "sim.step_us": world.work_time.entry(),
         **await _knot(setup, duration_s / 2),
-        "baseline.asyncio_sleep_period_us": _entry(baseline),
+        "baseline.asyncio_sleep_period_us": baseline.entry(),
     }
 
 
@@ -113,6 +109,7 @@ async def _all(config: Path, duration_s: float, out_dir: Path) -> dict[str, dict
     results.update(await bench_serial(setup, duration_s / 2))
     results.update(bench_force(setup))
     results.update(await bench_ur(setup, duration_s))
+    results.update(await bench_record(setup, duration_s))
     results.update(await bench_remote(setup, duration_s))
     results.update(await bench_browser_latency(out_dir, setup, duration_s))
     return results

@@ -115,7 +115,7 @@ async def _robot(codec: str, size: tuple[int, int], leaders: RemoteLeaders):
     camera = TestPatternCamera(size[0], size[1], 30.0)
     drawing = asyncio.create_task(camera.run())
     params = RemoteParams(port=0, codec=codec)  # type: ignore[arg-type]
-    signalling = Signalling(params, leaders.clock, leaders, camera=camera)
+    signalling = Signalling(params, leaders.clock, leaders, cameras={"front": camera})
     await signalling.start()
     try:
         yield signalling
@@ -206,11 +206,6 @@ async def _leader(setup: Setup, duration_s: float) -> Samples:
     return leaders.one_way
 
 
-def _entry(samples: Samples, unit: str, scale: float) -> dict[str, object]:
-    s = samples.summary(scale)
-    return {"unit": unit, "p50": s["p50"], "p99": s["p99"], "n": s["n"]}
-
-
 def _peers_process(
     conn: Connection, setup_json: str, url: str, tokens: dict[str, str | None]
 ) -> None:
@@ -295,7 +290,7 @@ async def _load(setup: Setup, duration_s: float) -> dict[str, dict[str, object]]
     produced = {role: max(c["seqs"]) - min(c["seqs"]) + 1 for role, c in counts.items()}
     fps = {role: c["frames"] / duration_s for role, c in counts.items()}
     return {
-        "control.tick_period_us.remote": _entry(control.period, "us", 1e6),
+        "control.tick_period_us.remote": control.period.entry(),
         "control.overruns.remote": {
             "unit": "count", "value": overruns, "ratio": overruns / (ticks + overruns),
         },
@@ -316,8 +311,8 @@ async def bench_remote(setup: Setup, duration_s: float) -> dict[str, dict[str, o
         for name, size in SIZES.items():
             latency, fps = await _video(codec, size, duration_s)
             key = f"{codec.lower()}.{name}"
-            results[f"video.latency_ms.{key}"] = _entry(latency, "ms", 1e3)
+            results[f"video.latency_ms.{key}"] = latency.entry("ms", 1e3)
             results[f"video.fps.{key}"] = {"unit": "fps", "value": fps}
-    results["remote.leader_latency_us"] = _entry(await _leader(setup, duration_s), "us", 1e6)
+    results["remote.leader_latency_us"] = (await _leader(setup, duration_s)).entry()
     results.update(await _load(setup, duration_s))
     return results

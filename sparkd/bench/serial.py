@@ -98,8 +98,7 @@ async def bench_pty_latency(setup: Setup, frames: int) -> Entry:
     link.cancel()
     await asyncio.gather(link, sending, return_exceptions=True)
     emulator.unplug()
-    s = latency.summary(1e6)
-    return {"unit": "us", "p50": s["p50"], "p99": s["p99"], "n": s["n"]}
+    return latency.entry()
 
 
 async def bench_sample_to_command(setup: Setup, duration_s: float) -> Entry:
@@ -116,8 +115,7 @@ async def bench_sample_to_command(setup: Setup, duration_s: float) -> Entry:
     sending.cancel()
     await asyncio.gather(sending, return_exceptions=True)
     emulator.unplug()
-    s = daemon.controls["left"].telemetry.leader_age.summary(1e6)
-    return {"unit": "us", "p50": s["p50"], "p99": s["p99"], "n": s["n"]}
+    return daemon.controls["left"].telemetry.leader_age.entry()
 
 
 async def bench_serial(setup: Setup, duration_s: float) -> dict[str, Entry]:

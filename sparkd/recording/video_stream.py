@@ -25,9 +25,11 @@ from sparkd.timing.idle_process import start_idle
 CODEC = "h264"
 """What the videos are (libx264, yuv420p): LeRobot's readers decode it, and x264 encodes a
 640×480 frame in a few ms on one core."""
-ENCODER_OPTIONS = {"crf": "23", "preset": "veryfast", "g": "2"}
+ENCODER_OPTIONS = {"crf": "23", "preset": "superfast", "g": "2"}
 """x264's quality, speed, and a keyframe every two frames (LeRobot's own choice for its videos,
-so a training loader seeks to any frame cheaply)."""
+so a training loader seeks to any frame cheaply). `superfast`: 3.1 ms a 640×480 frame here,
+against 4.5 ms at `veryfast` (30 % smaller files) and 1.7 ms at `ultrafast` (40 % larger);
+docs/recording.md."""
 PIX_FMT = "yuv420p"
 STATS_EVERY = 10
 """Every how many frames the encoder samples a picture for the episode's image statistics."""

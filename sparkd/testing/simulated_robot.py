@@ -15,6 +15,7 @@ from sparkd.setup.config import Setup
 from sparkd.setup.modes import Mode
 from sparkd.timing.clock import RealClock
 from sparkd.trials.trials_file import TrialsFile
+from sparkd.wiring.cameras import make_cameras
 from sparkd.wiring.remote import remote_side, remote_sources
 from sparkd.wiring.robot import build_sim, for_mode
 from sparkd.wiring.trials import attach_trials
@@ -25,25 +26,29 @@ async def simulated_robot(
     setup: Setup,
     mode: Mode,
     cameras: dict[str, Camera] | None = None,
+    scene_cameras: bool = False,
     haptics_period_s: float | None = None,
     status_period_s: float = 0.5,
     trials_file: TrialsFile | None = None,
 ) -> AsyncIterator[tuple[Daemon, RemoteSide]]:
     """The daemon on the simulated bench in the remote `mode`, wired as `sparkd run --backend
     sim` wires it (the virtual leader offered, the force controller in the force modes), with
-    `cameras` for video, `setup.remote` for the server and `trials_file` for the trials;
-    serving once entered (on the port in `remote.signalling.port`; peers need
-    `remote.signalling.tokens`), the arms at rest and the server closed at the end. For the
-    benchmarks and the tests."""
+    `cameras` for video (or, `scene_cameras`, the setup's own as `sparkd run` makes them),
+    `setup.remote` for the server and `trials_file` for the trials; serving once entered (on
+    the port in `remote.signalling.port`; peers need `remote.signalling.tokens`), the arms at
+    rest and the server closed at the end. For the benchmarks and the tests."""
     setup = for_mode(setup, mode)
     clock = RealClock()
     remote = remote_side(setup, mode, clock, virtual_leader=True)
     leaders, gloves = remote_sources(remote, mode)
     daemon = build_sim(setup, clock, leaders, gloves, [remote.run])
     trials = attach_trials(daemon, mode, trials_file)
-    cameras = cameras or {}
-    for camera in cameras.values():
-        daemon.add_service(camera.run)
+    if scene_cameras:
+        cameras = make_cameras(setup, daemon)
+    else:
+        cameras = cameras or {}
+        for camera in cameras.values():
+            daemon.add_service(camera.run)
     remote.attach(daemon, cameras, haptics_period_s or 1.0 / setup.glove.map.rate_hz,
                   status_period_s, trials)  # fmt: skip
     daemon.start()

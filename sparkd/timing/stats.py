@@ -31,3 +31,9 @@ class Samples:
             return {"p50": 0.0, "p99": 0.0, "max": 0.0, "n": 0}
         p50, p99 = np.percentile(v, [50, 99])
         return {"p50": float(p50), "p99": float(p99), "max": float(v.max()), "n": int(v.size)}
+
+    def entry(self, unit: str = "us", scale: float = 1e6) -> dict[str, object]:
+        """A benchmark's entry (bench/results.json): p50 and p99 in `unit` (seconds times
+        `scale`), and n."""
+        s = self.summary(scale)
+        return {"unit": unit, "p50": s["p50"], "p99": s["p99"], "n": s["n"]}
