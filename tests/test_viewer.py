@@ -226,7 +226,10 @@ async def test_the_operator_runs_a_trial_from_the_page_and_a_viewer_only_watches
             await watcher.until("window.sparkViewer?.hello", 10.0, "the viewer's hello")
             await watcher.until("document.getElementById('trial-task').textContent "
                                 "=== 'chess'", 5.0, "the viewer sees the trial")  # fmt: skip
-            assert await watcher.evaluate("document.getElementById('trial-form').hidden")
+            # Hidden as shown, not only as marked (a `display` rule would override `hidden`).
+            assert await watcher.evaluate(
+                "getComputedStyle(document.getElementById('trial-form')).display === 'none'"
+            )
             # A viewer's keys send nothing (the page has no trial of its own to run).
             await watcher.send("Input.dispatchKeyEvent", type="keyDown", key="s", text="s")
             # The operator's key ends it.
