@@ -16,17 +16,14 @@ import time
 from pathlib import Path
 
 from sparkd.bench.browser import bench_browser_latency
+from sparkd.bench.demo_daemon import run_demo_daemon
 from sparkd.bench.force import bench_force
 from sparkd.bench.record import bench_record
 from sparkd.bench.remote import bench_remote
 from sparkd.bench.serial import bench_serial
 from sparkd.bench.ur import bench_ur
-from sparkd.control.daemon import Daemon
 from sparkd.setup.config import Setup, load_setup, load_task, with_follower
-from sparkd.timing.clock import RealClock
 from sparkd.timing.stats import Samples
-from sparkd.wiring.leaders import make_leaders
-from sparkd.wiring.robot import build_sim
 
 
 def machine() -> str:
@@ -55,15 +52,6 @@ async def _sleep_loop(period_s: float, duration_s: float) -> Samples:
     return periods
 
 
-async def _daemon_run(setup: Setup, duration_s: float) -> Daemon:
-    """The daemon on the simulated bench of `setup` on the real clock, led by the scripted
-    demo, after `duration_s`."""
-    clock = RealClock()
-    daemon = build_sim(setup, clock, make_leaders("scripted:demo", setup, clock)[0])
-    await daemon.run(duration_s)
-    return daemon
-
-
 async def _knot(setup: Setup, duration_s: float) -> dict[str, dict[str, object]]:
     """The physics step with the knot task's rope on the table (the demo leader moving the
     arms beside it), and its check: the knot read off the rope's nodes."""
@@ -72,7 +60,7 @@ async def _knot(setup: Setup, duration_s: float) -> dict[str, dict[str, object]]
 
     task = load_task("knot")
     scene = task_scene(setup.scene, task, seed=0)
-    daemon = await _daemon_run(setup.model_copy(update={"scene": scene}), duration_s)
+    daemon = await run_demo_daemon(setup.model_copy(update={"scene": scene}), duration_s)
     assert daemon.world is not None
     monitor, checks = TaskMonitor(task, scene, daemon.world), Samples()
     for _ in range(1000):
@@ -85,10 +73,10 @@ async def _knot(setup: Setup, duration_s: float) -> dict[str, dict[str, object]]
 
 async def _measure(config: Path, duration_s: float) -> dict[str, dict[str, object]]:
     setup = load_setup(config)
-    daemon = await _daemon_run(setup, duration_s)
+    daemon = await run_demo_daemon(setup, duration_s)
     control = daemon.control_loop
     world = daemon.loops[0]
-    forced = (await _daemon_run(with_follower(setup, "force"), duration_s)).control_loop
+    forced = (await run_demo_daemon(with_follower(setup, "force"), duration_s)).control_loop
     baseline = await _sleep_loop(control.period_s, min(duration_s, 3.0))
     return {
         "control.tick_period_us": control.period.entry(),
