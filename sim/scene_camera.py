@@ -27,6 +27,10 @@ from sim.scene_spec import SceneSpec
 from sparkd.timing.idle_process import start_idle
 
 BACKENDS = ("egl", "osmesa")
+IDLE_AFTER_S = 1.0
+"""A camera nobody has asked a picture of for this long stops drawing until asked [s]: the
+three of the default setup cost two cores' idle time and the control loop missed deadlines
+even with nobody watching (docs/recording.md)."""
 _STAMP = struct.Struct("<d")
 
 
@@ -56,6 +60,8 @@ class SceneCamera(MailboxCamera):
     ) -> None:
         self.robot, self.scene, self.data = robot, scene, data
         self.name, self.size, self.fps, self.render = name, size, fps, render
+        self.rested = 0
+        """Frame periods passed without drawing, nobody having asked for a picture."""
         self.backend = ""
         super().__init__()
 
@@ -79,6 +85,9 @@ class SceneCamera(MailboxCamera):
                 await asyncio.sleep(max(0.0, next_at - time.monotonic()))
                 next_at = max(next_at + period, time.monotonic())
                 captured_s = time.monotonic()
+                if captured_s - self.asked_s > IDLE_AFTER_S:
+                    self.rested += 1  # nobody watches or records: no picture to draw
+                    continue
                 here.send_bytes(_STAMP.pack(captured_s) + self.data.qpos.tobytes())
                 pixels = await asyncio.to_thread(here.recv_bytes)  # off the event loop
                 image = np.frombuffer(pixels, dtype=np.uint8).reshape(height, width, 3)

@@ -135,8 +135,10 @@ async def test_samples_are_calibrated_and_flag_encoder_errors(setup: Setup, link
     await until(leader, lambda: (s := leader.latest()) is not None and s.device_time_s > 0.1)
     sample = leader.latest()
     assert sample is not None and sample.errors is LeaderError.NONE and sample.pedal
-    # 14-bit counts: angles come back within half a count of the script's.
-    assert np.max(np.abs(sample.q - wave().q(sample.device_time_s))) < math.pi / 16384 + 1e-9
+    # 14-bit counts: angles come back within half a count of the script's at the frame's time,
+    # which the frame carries in whole µs (the wave moves 0.6 rad/s at most: 6e-7 rad in 1 µs).
+    half_count = math.pi / 16384
+    assert np.max(np.abs(sample.q - wave().q(sample.device_time_s))) < half_count + 6e-7
     assert sample.gripper == pytest.approx(wave().gripper(sample.device_time_s), abs=1e-3)
     await until(leader, lambda: leader.latest().device_time_s > 0.35)  # type: ignore[union-attr]
     assert leader.latest().errors & LeaderError.ENCODER  # type: ignore[union-attr]

@@ -35,6 +35,7 @@ async def max_speed(host: str) -> float:
     return max(map(abs, (await ask(host, "stats"))["qd"]))
 
 
+@pytest.mark.realtime  # the daemon and the link workers at 500 Hz on the real clock
 async def test_a_killed_worker_stops_the_arm_and_only_the_pedal_moves_it_again(
     setup: Setup,
 ) -> None:
@@ -85,6 +86,7 @@ async def at_speed(host: str) -> bool:
 
 
 @pytest.mark.slow
+@pytest.mark.realtime  # the link workers at 500 Hz on the real clock
 async def test_the_workers_read_joint_torques_only_for_a_follower_that_reads_them(
     setup: Setup,
 ) -> None:

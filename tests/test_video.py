@@ -24,6 +24,7 @@ from sparkd.setup.config import Setup
 from sparkd.setup.remote_params import RemoteParams
 from sparkd.timing.clock import RealClock
 from tests.support.peers import connect
+from tests.support.ur import until
 from tests.support.video import frame_number
 
 
@@ -92,6 +93,21 @@ async def test_a_peer_gets_a_camera_per_video_section_in_order_and_their_names()
         for task in drawing:
             task.cancel()
         await asyncio.gather(*drawing, return_exceptions=True)
+
+
+async def test_a_scene_camera_nobody_asks_draws_nothing_until_asked(setup: Setup) -> None:
+    world = World(setup.robot, setup.scene)
+    camera = SceneCamera(setup.robot, setup.scene, world.data, "front", (160, 120), 20.0)
+    task = asyncio.create_task(camera.run())
+    try:
+        await until(lambda: camera.rested >= 5, 30.0, "frame periods passing unasked")
+        assert camera.delivered == 0 and camera.latest() is None  # latest() asks, too
+        first = await asyncio.wait_for(camera.next_frame(0.0), 30.0)
+        assert first.image.std() > 10 and camera.delivered >= 1
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
 
 
 @pytest.mark.parametrize(

@@ -7,6 +7,8 @@ the video encoder on its own copy, so a recording stores the clean picture."""
 from __future__ import annotations
 
 import asyncio
+import math
+import time
 
 from drivers.base import CameraFrame
 
@@ -43,15 +45,20 @@ class FrameMailbox:
 
 
 class MailboxCamera:
-    """A camera driver's half of the `Camera` protocol: its newest frame, from its mailbox."""
+    """A camera driver's half of the `Camera` protocol: its newest frame, from its mailbox,
+    and when somebody last asked for one (a camera that costs much to run may rest between)."""
 
     def __init__(self) -> None:
         self._mailbox = FrameMailbox()
+        self.asked_s = -math.inf
+        """`time.monotonic()` when a frame was last asked for."""
 
     async def next_frame(self, after_s: float) -> CameraFrame:
+        self.asked_s = time.monotonic()
         return await self._mailbox.next_frame(after_s)
 
     def latest(self) -> CameraFrame | None:
+        self.asked_s = time.monotonic()
         return self._mailbox.frame
 
     @property
