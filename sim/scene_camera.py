@@ -29,8 +29,7 @@ from sparkd.timing.idle_process import start_idle
 BACKENDS = ("egl", "osmesa")
 IDLE_AFTER_S = 1.0
 """A camera nobody has asked a picture of for this long stops drawing until asked [s]: the
-three of the default setup cost two cores' idle time and the control loop missed deadlines
-even with nobody watching (docs/recording.md)."""
+default setup's three would take about half a core drawing for nobody (docs/recording.md)."""
 _STAMP = struct.Struct("<d")
 
 
