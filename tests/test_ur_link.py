@@ -62,8 +62,10 @@ async def test_both_arms_stream_at_500_hz_and_no_cycle_ever_sees_two_commands(
             qd = 0.2 * math.sin(math.pi * now) * np.array([1.0, 0.5, -0.5, 0.3, 0.3, -1.0])
             for arm in arms.values():
                 arm.speed_j(qd, 5.0)
-                if ticks % 1000 == 0:
-                    arm.zero_ft()  # handshaken commands mixed into the speedJ stream
+                # Handshaken commands mixed into the speedJ stream, mid-second: none at the
+                # run's last tick, which the count may close on before it arrives.
+                if ticks % 1000 == 500:
+                    arm.zero_ft()
 
         async def daemon() -> None:
             with contextlib.suppress(TimeoutError):
@@ -83,7 +85,7 @@ async def test_both_arms_stream_at_500_hz_and_no_cycle_ever_sees_two_commands(
         # a few in 5000 on a loaded machine.
         assert r.close_sends == 0
         assert s["doubled"] < 0.01 * c.cycles, s["doubled_examples"]
-        assert c.zero_ft == ticks // 1000
+        assert c.zero_ft == (ticks + 500) // 1000
         # How many cycles got a command is the benchmark's (ur.speedj_rate_hz, 497 Hz on a
         # quiet machine); a loaded one leaves more cycles out (the worker skips one whose
         # state package came late rather than risk two commands in it): 76 % of them took a
