@@ -131,5 +131,6 @@ async def test_a_replay_that_cannot_be_done_says_why(setup: Setup, tmp_path: Pat
         await prepare_replay(_args(tmp_path, episode=1))
     with pytest.raises(ConfigError, match="no dataset sparkd can replay"):
         await prepare_replay(_args(tmp_path / "elsewhere"))
-    with pytest.raises(ConfigError, match="only the simulated bench replays unattended"):
-        await prepare_replay(_args(tmp_path, backend="ur"))
+    for pedal in ("held", "scripted:demo"):  # the UR arms move only under a SPARK pedal
+        with pytest.raises(ConfigError, match="only the simulated bench replays unattended"):
+            await prepare_replay(_args(tmp_path, backend="ur", pedal=pedal))

@@ -91,10 +91,10 @@ async def prepare_replay(args: argparse.Namespace) -> Replay:
     setup = for_mode(load_setup(args.config), Mode.LOCAL, "mirror")
     arms = [m.name for m in setup.scene.arms]
     targets, starts, fps = episode_paths(args.root, args.episode, arms)
-    if args.pedal == "held" and args.backend != "sim":
+    if args.backend != "sim" and args.pedal.partition(":")[0] != "serial":
         raise ConfigError(
-            "--pedal held: only the simulated bench replays unattended; the UR arms replay "
-            "while an operator holds a pedal (--pedal serial)"
+            f"--pedal {args.pedal}: only the simulated bench replays unattended; the UR arms "
+            "replay while an operator holds a SPARK pedal (--pedal serial[:PORTS])"
         )
     clock: Clock = SimClock() if args.clock == "sim" else RealClock()
     if args.pedal == "held":

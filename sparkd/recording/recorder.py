@@ -82,6 +82,9 @@ class Recorder:
     def tick(self, now_s: float) -> None:
         if self.failure is not None:
             return
+        # Asked at every frame, in an episode or not: a scene camera nobody asks rests, and the
+        # first picture of the next episode would then be one drawn before it.
+        pictures = {name: camera.latest() for name, (camera, _) in self.cameras.items()}
         now = self._now()
         if now is None or now != self._skipped:
             self._skipped = None
@@ -96,8 +99,8 @@ class Recorder:
             grippers = {n: c.gripper.state().width for n, c in self.controls.items()}
             snaps = {n: c.snapshot for n, c in self.controls.items()}
             self._frames.append(frame(snaps, grippers, self.glove_levels()))
-            for name, (camera, stream) in self.cameras.items():
-                picture = camera.latest()
+            for name, (_, stream) in self.cameras.items():
+                picture = pictures[name]
                 new = picture is not None and picture is not self._pictures.get(name)
                 stream.add(picture.image if new else None)  # type: ignore[union-attr]
                 self._pictures[name] = picture
