@@ -83,10 +83,10 @@ class SceneCamera(MailboxCamera):
             while True:
                 await asyncio.sleep(max(0.0, next_at - time.monotonic()))
                 next_at = max(next_at + period, time.monotonic())
-                captured_s = time.monotonic()
-                if captured_s - self.asked_s > IDLE_AFTER_S:
+                if not self.asked_within(IDLE_AFTER_S):
                     self.rested += 1  # nobody watches or records: no picture to draw
                     continue
+                captured_s = time.monotonic()
                 here.send_bytes(_STAMP.pack(captured_s) + self.data.qpos.tobytes())
                 pixels = await asyncio.to_thread(here.recv_bytes)  # off the event loop
                 image = np.frombuffer(pixels, dtype=np.uint8).reshape(height, width, 3)

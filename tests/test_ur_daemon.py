@@ -49,6 +49,7 @@ async def test_a_killed_worker_stops_the_arm_and_only_the_pedal_moves_it_again(
             n: FootLeader(q + np.array([0.3, 0, 0, 0, 0, 0]), clock) for n, q in start.items()
         }
         daemon = build_ur(setup, clock, leaders, arms)  # type: ignore[arg-type]
+        realtime.watch(daemon.control_loop)  # the test's own record, if it fails
         guard, left = daemon.controls["left"].guard, arms["left"]
         daemon.start()
         try:
@@ -169,6 +170,7 @@ async def test_sigusr1_recovers_a_protective_stop_on_the_ur_backend(setup: Setup
         arms = await open_ur_arms(setup)
         leaders = {m.name: FootLeader(np.array(m.start_q_rad), clock) for m in setup.scene.arms}
         daemon = build_ur(setup, clock, leaders, arms)  # type: ignore[arg-type]
+        realtime.watch(daemon.control_loop)  # the test's own record, if it fails
         left = daemon.controls["left"]
         daemon.start()
         try:

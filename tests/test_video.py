@@ -6,12 +6,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import itertools
+import math
 import time
 
 import mujoco
 import numpy as np
 import pytest
 
+from drivers.base import CameraFrame
+from drivers.camera.mailbox import MailboxCamera
 from drivers.camera.test_pattern import TestPatternCamera
 from drivers.remote.leader import RemoteLeaders
 from drivers.wire import frame_stamp
@@ -93,6 +96,19 @@ async def test_a_peer_gets_a_camera_per_video_section_in_order_and_their_names()
         for task in drawing:
             task.cancel()
         await asyncio.gather(*drawing, return_exceptions=True)
+
+
+async def test_a_caller_waiting_for_a_frame_asks_for_as_long_as_it_waits() -> None:
+    """A first picture slower than the rest window (a loaded machine's render process starting)
+    must not put the camera to rest while its caller still waits: it would wait forever."""
+    camera = MailboxCamera()
+    assert not camera.asked_within(1e9)  # nobody ever asked
+    waiting = asyncio.create_task(camera.next_frame(0.0))
+    await until(lambda: camera.asked_within(-math.inf), 5.0, "the caller counted as asking")
+    assert not waiting.done()
+    camera._mailbox.put(CameraFrame(np.zeros((2, 2, 3), np.uint8), 1.0))
+    assert (await waiting).captured_s == 1.0
+    assert not camera.asked_within(-math.inf) and camera.asked_within(1e9)
 
 
 async def test_a_scene_camera_nobody_asks_draws_nothing_until_asked(setup: Setup) -> None:

@@ -46,19 +46,28 @@ class FrameMailbox:
 
 class MailboxCamera:
     """A camera driver's half of the `Camera` protocol: its newest frame, from its mailbox,
-    and when somebody last asked for one (a camera that costs much to run may rest between)."""
+    and whether somebody asked for one lately (a camera that costs much to run may rest)."""
 
     def __init__(self) -> None:
         self._mailbox = FrameMailbox()
-        self.asked_s = -math.inf
-        """`time.monotonic()` when a frame was last asked for."""
+        self._asked_s = -math.inf
+        self._waiting = 0
+
+    def asked_within(self, window_s: float) -> bool:
+        """Whether a caller waits for a frame now or asked for one in the last `window_s`."""
+        return self._waiting > 0 or time.monotonic() - self._asked_s <= window_s
 
     async def next_frame(self, after_s: float) -> CameraFrame:
-        self.asked_s = time.monotonic()
-        return await self._mailbox.next_frame(after_s)
+        # A caller asks for as long as it waits: a slow first picture must not put it to rest.
+        self._waiting += 1
+        try:
+            return await self._mailbox.next_frame(after_s)
+        finally:
+            self._waiting -= 1
+            self._asked_s = time.monotonic()
 
     def latest(self) -> CameraFrame | None:
-        self.asked_s = time.monotonic()
+        self._asked_s = time.monotonic()
         return self._mailbox.frame
 
     @property
