@@ -179,3 +179,8 @@ class Camera(Protocol):
     async def run(self) -> None:
         """Capture until cancelled (the daemon runs it as a service)."""
         ...
+
+    @property
+    def delivered(self) -> int:
+        """Frames captured so far."""
+        ...

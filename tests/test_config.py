@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import pytest
@@ -10,6 +9,7 @@ import pytest
 from drivers.ur.params import UrLinkParams
 from sparkd.setup.config import CONFIGS, ConfigError, Setup, load_setup, load_trajectory
 from sparkd.wiring.robot import open_ur_arms
+from tests.support.configs import copy_configs
 
 
 def test_shipped_setup_holds_the_published_ur5e_figures(setup: Setup) -> None:
@@ -24,9 +24,7 @@ def test_shipped_setup_holds_the_published_ur5e_figures(setup: Setup) -> None:
 
 
 def _copy_configs(tmp_path: Path) -> Path:
-    for name in ("sim.toml", "ur5e.toml", "spark.toml"):
-        shutil.copy(CONFIGS / name, tmp_path / name)
-    return tmp_path
+    return copy_configs(tmp_path).parent
 
 
 def test_a_bad_value_names_file_field_and_value(tmp_path: Path) -> None:

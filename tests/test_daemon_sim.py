@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import io
 import math
 import os
 import signal
@@ -181,7 +180,7 @@ async def test_a_trajectory_file_leads_its_arm_and_leaves_the_other_idle(
 
 async def test_status_line_shows_rate_modes_errors_and_stops(setup: Setup) -> None:
     daemon, clock, _ = sim_daemon(setup)
-    line = StatusLine(daemon, io.StringIO())
+    line = StatusLine(daemon, [])
     daemon.start()
     await clock.run_until(1.0)
     assert line.text(clock.now()).startswith("    1.0 s |   500 Hz | left aligning err 0.000 rad")

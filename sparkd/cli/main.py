@@ -1,5 +1,5 @@
 """The `sparkd` command: `run` (the default), `operator`, `check`, `calibrate`, `bench`,
-`trials` and `sim`. Each command's modules load only when it runs: `sparkd sim ur` never loads
+`trials`, `service` and `sim`. Each command's modules load only when it runs: `sparkd sim ur` never loads
 torch, and `run --backend ur` with the mirror follower loads neither torch nor MuJoCo."""
 
 from __future__ import annotations
@@ -129,6 +129,16 @@ def _parser() -> argparse.ArgumentParser:
     report = trials_sub.add_parser("report", help="time and e-stops per task and mode")
     report.add_argument("files", type=Path, nargs="+", help="trials files (JSONL)")
     report.add_argument("--out", type=Path, default=Path("trials-report"), help="folder to write")
+    service = sub.add_parser("service", help="sparkd as a systemd service on this PC")
+    service_sub = service.add_subparsers(dest="action", required=True)
+    install = service_sub.add_parser("install", help="write the systemd unit for a setup")
+    install.add_argument("--config", type=Path, required=True, help="the setup the service runs")
+    install.add_argument("--mode", choices=[m.value for m in Mode], default="local")
+    install.add_argument("--backend", choices=["sim", "ur"], default="ur")
+    install.add_argument("--record", type=Path, default=None, metavar="DIR",
+                         help="record episodes into this folder")  # fmt: skip
+    install.add_argument("--user", default=None, help="who runs it (default: who ran sudo)")
+    install.add_argument("--unit-dir", type=Path, default=Path("/etc/systemd/system"))
     sim = sub.add_parser("sim", help="device emulators for manual use")
     sim_sub = sim.add_subparsers(dest="device", required=True)
     esp = sim_sub.add_parser("esp32", help="emulated SPARK arms (and gloves) on ptys")
@@ -218,6 +228,11 @@ def main(argv: list[str] | None = None) -> int:
             from sparkd.cli.trials import write_report
 
             print(write_report(args.files, args.out), end="")
+        elif args.command == "service":
+            from sparkd.cli.service import default_user, install_unit
+
+            args.user = args.user or default_user()
+            print(install_unit(args))
         elif args.command == "sim" and args.device == "ur":
             from sparkd.cli.emulators import serve_ur
 

@@ -11,8 +11,9 @@ from sim.task_spec import task_scene
 from sparkd.cli.main import calibration_path
 from sparkd.control.report import report
 from sparkd.control.signals import recover_on_signal, stop_on_signals
-from sparkd.control.status import StatusLine
+from sparkd.control.status import StatusLine, terminal
 from sparkd.remote.service import RemoteSide
+from sparkd.service.journal import configure_logging
 from sparkd.setup.config import ConfigError, Setup, load_setup, load_task
 from sparkd.setup.modes import Mode
 from sparkd.timing.clock import Clock, RealClock, SimClock
@@ -23,6 +24,7 @@ from sparkd.wiring.leaders import make_gloves, make_leaders
 from sparkd.wiring.recording import attach_recorder
 from sparkd.wiring.remote import remote_side, remote_sources
 from sparkd.wiring.robot import build_sim, build_ur, for_mode, open_ur_arms
+from sparkd.wiring.service import attach_service
 from sparkd.wiring.trials import attach_control_socket, attach_task, attach_trials
 
 
@@ -64,7 +66,9 @@ def _listening(path: Path) -> None:
 async def run_daemon(args: argparse.Namespace) -> dict:
     """`sparkd run`: until Ctrl-C, SIGTERM or `--duration`; the run report."""
     mode = Mode(args.mode)
-    setup = for_mode(load_setup(args.config), mode, args.follower)
+    loaded = load_setup(args.config)
+    configure_logging(loaded.service.log_level)
+    setup = for_mode(loaded, mode, args.follower)
     task = None if args.task is None else load_task(args.task)
     if task is not None and args.backend != "sim":
         raise ConfigError(f"--task {args.task}: tasks are of the simulated bench (--backend sim)")
@@ -104,8 +108,12 @@ async def run_daemon(args: argparse.Namespace) -> dict:
         remote.attach(daemon, cameras, 1.0 / setup.glove.map.rate_hz, trials=trials)
         print(f"sparkd: {mode.value}: open the viewer at {remote.signalling.invitation}",
               file=sys.stderr, flush=True)  # fmt: skip
+    sinks = await attach_service(daemon, loaded, args.config, load_setup, ur_arms=arms,
+                                 remote=remote, cameras=cameras, recorder=recorder)  # fmt: skip
     if args.status:
-        daemon.add_loop("status", 1.0 / setup.control.status_hz, StatusLine(daemon))
+        sinks.append(terminal(sys.stderr))
+    if sinks:
+        daemon.add_loop("status", 1.0 / setup.control.status_hz, StatusLine(daemon, sinks))
     recover_on_signal(daemon)
     await daemon.run(args.duration, stop_on_signals())
     duration = clock.now() if args.duration is None else args.duration
@@ -131,4 +139,7 @@ def summary(result: dict) -> str:
             f"peak force {arm['peak_tcp_force_n']:.1f} N, e-stops {arm['estops']}, "
             f"engaged {arm['engaged_s']:.1f} s"
         )
+        if arm["still_s"] and arm["mode"] not in ("engaged", "aligning"):
+            why = f" ({arm['reason']})" if arm["reason"] else ""
+            lines.append(f"{name}: {arm['mode']} at the end{why}")
     return "\n".join(lines)

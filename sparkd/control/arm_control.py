@@ -21,7 +21,7 @@ from drivers.base import Arm, ArmState, Gripper, LeaderArm, LeaderSample, Safety
 from sparkd.control.followers import FollowInput
 from sparkd.control.homing import HomingLeader
 from sparkd.control.snapshot import ArmSnapshot
-from sparkd.control.telemetry import ArmTelemetry
+from sparkd.control.telemetry import STOPS, ArmTelemetry, reason_cause
 from sparkd.timing.clock import Clock
 
 log = logging.getLogger(__name__)
@@ -74,6 +74,8 @@ class ArmControl:
         self.leader_range = leader_range
         self.bad_samples = 0
         """Leader samples dropped as implausible (out of range, bad times)."""
+        self.good_samples = 0
+        """Leader samples taken (each new one a tick saw, plausible)."""
         self._good: LeaderSample | None = None
         self._bad: LeaderSample | None = None
         self._bad_logged_s = -math.inf
@@ -101,6 +103,7 @@ class ArmControl:
                              now_s)  # fmt: skip
         if not fault:
             self._good = sample
+            self.good_samples += 1
             return sample
         self._bad = sample
         self.bad_samples += 1
@@ -154,6 +157,7 @@ class ArmControl:
             self.leader, homing = homing.leader, None
             self._good = self._bad = None
             log.warning("%s: home; the leader drives again once the pedal is pressed", self.name)
+        self._log_change(out, enabled)
         self.snapshot = ArmSnapshot(
             mode=out.mode, reason=out.reason, protective_stops=self.guard.protective_stops,
             q_rad=state.q, tcp_pose=state.tcp_pose, wrench=state.wrench,
@@ -164,6 +168,19 @@ class ArmControl:
             pedal=sample is not None and sample.pedal,
         )  # fmt: skip
         return out
+
+    def _log_change(self, out: GuardOutput, enabled: bool) -> None:
+        """One log line for each change of the arm's mode or of the cause of its reason; a
+        warning for a stop, but for the daemon's own (`enabled` false: a shutdown, say)."""
+        was = self.snapshot
+        if out.mode is was.mode and out.reason == was.reason:
+            return
+        cause = reason_cause(out.reason)
+        if out.mode is was.mode and cause == reason_cause(was.reason):
+            return  # only a figure changed
+        level = logging.WARNING if out.mode in STOPS and enabled else logging.INFO
+        why = f": {out.reason}" if out.reason else ""
+        log.log(level, "%s: %s%s", self.name, out.mode.value, why, extra={"arm": self.name})
 
     def home(self, home_q: np.ndarray, speed_rad_s: float, clock: Clock) -> bool:
         """Take the way from where the arm is to `home_q` as the leader, hold-to-run: the

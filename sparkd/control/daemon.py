@@ -15,6 +15,7 @@ from drivers.base import Glove
 from sparkd.control.arm_control import ArmControl
 from sparkd.control.followers import Follower
 from sparkd.control.haptics import Haptics
+from sparkd.control.snapshot import ArmSnapshot
 from sparkd.setup.config import ConfigError, Setup
 from sparkd.timing.clock import Clock
 from sparkd.timing.loop import Loop
@@ -81,6 +82,10 @@ class Daemon:
         """Set when `failure` is."""
         self.run_ticks = 0
         """Control ticks until the run's end, before the shutdown's deceleration."""
+        self.run_end: dict[str, ArmSnapshot] = {}
+        """Each arm's snapshot at the run's end, before the shutdown's deceleration."""
+        self._tick_hooks: list[Callable[[float], None]] = []
+        self._stop_hooks: list[Callable[[], None]] = []
         self._follower_error = ""
 
     def _tick(self, now_s: float) -> None:
@@ -99,12 +104,23 @@ class Daemon:
             control.command(now_s, readings[name], requests.get(name), self.enabled, blend)
         if not self.enabled and all(c.at_rest for c in self.controls.values()):
             self._at_rest.set()
+        for hook in self._tick_hooks:
+            hook(now_s)
 
     def add_loop(self, name: str, period_s: float, work: Callable[[float], None]) -> Loop:
         """Another periodic job on the daemon's clock (the status line, say)."""
         loop = Loop(name, period_s, work, self.clock)
         self.loops.append(loop)
         return loop
+
+    def on_tick(self, hook: Callable[[float], None]) -> None:
+        """Call `hook(now_s)` at the end of every control tick: it must take microseconds (the
+        service manager's watchdog ping, say)."""
+        self._tick_hooks.append(hook)
+
+    def on_stop(self, hook: Callable[[], None]) -> None:
+        """Call `hook()` when the shutdown begins, before the arms decelerate."""
+        self._stop_hooks.append(hook)
 
     def add_service(self, service: Service) -> None:
         """Another coroutine to run beside the loops (a camera, say); before `start`."""
@@ -183,6 +199,9 @@ class Daemon:
     async def shutdown(self) -> None:
         """Decelerate every arm to rest through its guard, then stop the loops."""
         self.run_ticks = self.control_loop.ticks
+        self.run_end = {name: c.snapshot for name, c in self.controls.items()}
+        for hook in self._stop_hooks:
+            hook()
         self.enabled = False
         if self.control_loop_dead:
             self.halt()  # the arms decelerate by themselves; the guards no longer tick

@@ -29,6 +29,12 @@ class Haptics:
         self.levels = {name: OFF for name in gloves}
         """Each glove's six motor levels as last set (0 … 1, +x −x +y −y +z −z)."""
 
+    def set_params(self, params: GloveMapParams) -> None:
+        """Map with `params` from the next tick (a reload); their rate must stay the same."""
+        if 1.0 / params.rate_hz != self.period_s:
+            raise ValueError("the glove map's rate_hz cannot change while the daemon runs")
+        self.maps = {name: GloveMap(params) for name in self.gloves}
+
     def tick(self, now_s: float) -> None:
         for name, glove in self.gloves.items():
             control, glove_map = self.controls[name], self.maps[name]

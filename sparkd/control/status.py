@@ -1,19 +1,23 @@
-"""The live one-line status of a running daemon: tick rate, tracking error, engaged arms, stops."""
+"""The live one-line status of a running daemon: tick rate, each arm's mode and why it does not
+move, tracking error, stops. The terminal shows it (`--status`), and so does systemd (`STATUS=`)."""
 
 from __future__ import annotations
 
-import sys
+from collections.abc import Callable, Sequence
 from typing import TextIO
 
 from sparkd.control.daemon import Daemon
 
+Sink = Callable[[str], None]
+"""Where the status line goes: a terminal, the service manager."""
+
 
 class StatusLine:
-    """Prints one line per call, over itself on a terminal and as a new line elsewhere."""
+    """Makes one line per call and hands it to each of `sinks`."""
 
-    def __init__(self, daemon: Daemon, out: TextIO = sys.stderr) -> None:
+    def __init__(self, daemon: Daemon, sinks: Sequence[Sink]) -> None:
         self.daemon = daemon
-        self.out = out
+        self.sinks = sinks
         self._ticks = 0
         self._start = self._time = daemon.clock.now()
 
@@ -28,7 +32,8 @@ class StatusLine:
             bad_text = f" ({bad} bad frames)" if bad else ""
             m_text = "" if snap.blend_ratio is None else f" M {snap.blend_ratio:.2f}"
             err = c.telemetry.take_window_error()
-            errors.append(f"{name} {snap.mode.value} err {err:.3f} rad{m_text}{bad_text}")
+            why = f" ({snap.reason})" if snap.reason else ""
+            errors.append(f"{name} {snap.mode.value}{why} err {err:.3f} rad{m_text}{bad_text}")
             stops += snap.protective_stops
         return (
             f"{now_s - self._start:7.1f} s | {rate:5.0f} Hz | "
@@ -37,7 +42,14 @@ class StatusLine:
         )
 
     def __call__(self, now_s: float) -> None:
-        write_line(self.out, self.text(now_s))
+        text = self.text(now_s)
+        for sink in self.sinks:
+            sink(text)
+
+
+def terminal(out: TextIO) -> Sink:
+    """A sink writing each line over the last on a terminal, as a new line elsewhere."""
+    return lambda text: write_line(out, text)
 
 
 def write_line(out: TextIO, text: str) -> None:

@@ -1,12 +1,29 @@
-"""What one arm did during a run: the figures of the run report and the live status."""
+"""What one arm did during a run: the figures of the run report, the live status and the
+metrics, the reasons it did not move among them."""
 
 from __future__ import annotations
+
+import re
+from collections import Counter
 
 import numpy as np
 
 from controllers.guard import ArmMode, GuardOutput
 from drivers.base import ArmState
 from sparkd.timing.stats import Samples
+
+MOVING = (ArmMode.ALIGNING, ArmMode.ENGAGED)
+"""The modes in which an arm follows its leader."""
+STOPS = (ArmMode.STOPPED, ArmMode.PROTECTIVE_STOP)
+"""The modes an arm is stopped in: by its guard (an input it could not trust) or its controller."""
+_FIGURE = re.compile(r"-?\d+(\.\d+)?")
+
+
+def reason_cause(reason: str) -> str:
+    """The guard's `reason` without its details and figures ("leader late by 0.031 s" is
+    "leader late by … s", "refused: gap too large: …" is "refused"): a log line per change of
+    cause, not per changed figure, and a bounded set of metric labels."""
+    return _FIGURE.sub("…", reason.split(": ", 1)[0])
 
 
 class ArmTelemetry:
@@ -21,12 +38,21 @@ class ArmTelemetry:
         self.max_speed_rad_s = 0.0
         self.peak_tcp_force_n = 0.0
         self.engaged_ticks = 0
+        self.still_ticks: Counter[str] = Counter()
+        """Ticks spent not following the leader, by `reason_cause`."""
+        self.stops: Counter[str] = Counter()
+        """Stops (guard stops and protective stops), by `reason_cause` at their start."""
         self.last: GuardOutput | None = None
         self._window_error = 0.0
         self._window_force = 0.0
 
     def record(self, state: ArmState, age_s: float, out: GuardOutput) -> None:
+        was = None if self.last is None else self.last.mode
         self.last = out
+        if out.mode not in MOVING:
+            self.still_ticks[reason_cause(out.reason)] += 1
+        if out.mode in STOPS and out.mode is not was:
+            self.stops[reason_cause(out.reason)] += 1
         if age_s < 1.0:
             self.leader_age.record(age_s)
         self.max_speed_rad_s = max(self.max_speed_rad_s, float(np.abs(state.qd).max()))
@@ -44,6 +70,11 @@ class ArmTelemetry:
     def engaged_s(self) -> float:
         """Time spent engaged [s]; a protective stop is not engaged, so it does not count."""
         return self.engaged_ticks * self.period_s
+
+    @property
+    def still_s(self) -> dict[str, float]:
+        """Time spent not following the leader, by cause [s], the longest first."""
+        return {cause: n * self.period_s for cause, n in self.still_ticks.most_common()}
 
     def take_window_error(self) -> float:
         """The largest tracking error since the last call [rad]."""

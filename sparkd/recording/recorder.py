@@ -145,6 +145,11 @@ class Recorder:
                 "failure": cause}  # fmt: skip
 
     @property
+    def in_episode(self) -> bool:
+        """An episode is being recorded now."""
+        return self._episode is not None and self.failure is None
+
+    @property
     def frames_dropped(self) -> int:
         """Camera pictures the encoders were too far behind to take (each repeats the last)."""
         return sum(stream.dropped for _, stream in self.cameras.values())

@@ -73,6 +73,9 @@ class RemoteSide:
         self.haptics_skipped = 0
         """Sends left out because a peer's channel was still busy."""
         self._seq = 0
+        self.round_trip_s: float | None = None
+        """The operator link's round trip as its last RTCP reports gave it (`measure_round_trip`),
+        None without an operator or before a report."""
         self.trials: Trials | None = None
         """The daemon's trials, which the operator starts and ends (set by `attach`)."""
         self.daemon: Daemon | None = None
@@ -186,6 +189,18 @@ class RemoteSide:
                 self._greeted.add(session)
             session.send_event(status)
         self._greeted &= self.signalling.sessions
+
+    async def measure_round_trip(self) -> None:
+        """`round_trip_s` from the operator's peer connection: the largest round trip its
+        remote-inbound RTP reports give (each from an RTCP receiver report on a sent stream)."""
+        session = self.signalling.operator
+        if session is None:
+            self.round_trip_s = None
+            return
+        report = await session.pc.getStats()
+        trips = [s.roundTripTime for s in report.values()
+                 if s.type == "remote-inbound-rtp" and s.roundTripTime is not None]  # fmt: skip
+        self.round_trip_s = max(trips) if trips else None
 
     async def run(self) -> None:
         """Serve until cancelled (a daemon service). The event loop's default thread pool

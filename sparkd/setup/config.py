@@ -30,6 +30,7 @@ from sim.scene_spec import SceneSpec
 from sim.task_spec import TaskSpec
 from sparkd.setup.camera_params import CAMERA_NAME, CameraParams, default_cameras
 from sparkd.setup.remote_params import RemoteParams
+from sparkd.setup.service_params import ServiceParams
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -150,6 +151,8 @@ class Setup(BaseModel):
         default_factory=default_cameras, min_length=1
     )
     """The named cameras, the first the viewer's main view (`[cameras.<name>]`)."""
+    service: ServiceParams = ServiceParams()
+    """The daemon as a service: logging, the stall limit, metrics (`[service]`)."""
 
     @model_validator(mode="after")
     def _guard_within_the_robot(self) -> Setup:

@@ -24,6 +24,16 @@ class Samples:
         start = self._count % n
         return np.concatenate([self._values[start:], self._values[:start]])
 
+    @property
+    def count(self) -> int:
+        """Values recorded so far, retained or not."""
+        return self._count
+
+    def newer(self, than: int) -> np.ndarray:
+        """The values recorded after the first `than` (as many of them as are retained)."""
+        n = min(max(self._count - than, 0), self._values.size)
+        return self._values[np.arange(self._count - n, self._count) % self._values.size]
+
     def summary(self, scale: float = 1.0) -> dict[str, float]:
         """p50, p99 and max of the retained values times `scale`, and n; zeros when empty."""
         v = self.values() * scale
