@@ -4,7 +4,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 DURATION ?=
 
-.PHONY: install lerobot demo demo-local test test-unit test-thorough bench fuzz estops lint
+.PHONY: install lerobot demo demo-local test test-unit test-thorough bench fuzz estops lint install-service
 
 # The CPU build of torch first, from a named source: a plain `torch` requirement would pull a
 # multi-GB CUDA build. A wheel directory on this machine if it has one, else PyTorch's CPU index.
@@ -48,10 +48,19 @@ demo-local: system-demo install
 test: system-test install lerobot lint
 	$(VENV)/bin/pytest -q -rs
 
-# The fast inner loop: no browser, TURN server, emulated UR controllers, gcc, LeRobot, slow or
+# sparkd as a systemd service on this PC (as root): the unit for CONFIG (default the lab's
+# example setup), then `systemctl daemon-reload && systemctl enable --now sparkd`.
+# docs/service.md says what the unit does.
+CONFIG ?= sparkd/configs/lab.example.toml
+MODE ?= local
+install-service: install
+	$(VENV)/bin/sparkd service install --config $(CONFIG) --mode $(MODE)
+
+# The fast inner loop: no browser, TURN server, emulated UR controllers, gcc, LeRobot, systemd or
+# Prometheus tools, slow or
 # real-time tests (so only the demo's system packages: Mesa's EGL for the scene camera).
 test-unit: system-demo install
-	$(VENV)/bin/pytest -q -m "not browser and not turn and not ur and not firmware and not slow and not realtime and not lerobot"
+	$(VENV)/bin/pytest -q -m "not browser and not turn and not ur and not firmware and not slow and not realtime and not lerobot and not systemd and not promtool"
 
 # Every property test with ten times its examples (tests/support/examples.py): several times
 # as long as `make test`.

@@ -58,8 +58,13 @@ def test_the_20s_demo_run_writes_its_report(tmp_path: Path) -> None:
             "estops",
             "engaged_s",
             "leader_bad_samples",
+            "mode",
+            "reason",
+            "still_s",
+            "stops",
         }
         assert a["leader_bad_samples"] == 0
+        assert (a["mode"], a["reason"]) == ("engaged", "")  # still following at the end
         assert a["tracking_error_rad"]["p99"] < 0.05
         assert a["max_speed_rad_s"] <= math.pi
         assert a["estops"] == 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import os
 import signal
@@ -19,6 +20,7 @@ from sparkd.control.daemon import Daemon, ServiceFailed
 from sparkd.control.report import report
 from sparkd.control.signals import recover_on_signal
 from sparkd.control.status import StatusLine
+from sparkd.control.telemetry import reason_cause
 from sparkd.setup.config import ConfigError, Setup
 from sparkd.timing.clock import RealClock, SimClock
 from sparkd.wiring.leaders import make_leaders
@@ -178,16 +180,46 @@ async def test_a_trajectory_file_leads_its_arm_and_leaves_the_other_idle(
     assert np.max(np.abs(right.arm.state().q - start)) < 1e-3
 
 
-async def test_status_line_shows_rate_modes_errors_and_stops(setup: Setup) -> None:
+async def test_status_line_shows_rate_modes_reasons_errors_and_stops(setup: Setup) -> None:
     daemon, clock, _ = sim_daemon(setup)
     line = StatusLine(daemon, [])
     daemon.start()
+    await clock.run_until(0.1)  # the demo presses its pedals at 0.5 s
+    assert "| left idle (pedal up) err 0.000 rad | right idle (pedal up) err" in line.text(0.1)
     await clock.run_until(1.0)
     assert line.text(clock.now()).startswith("    1.0 s |   500 Hz | left aligning err 0.000 rad")
     await clock.run_until(6.0)
     text = line.text(clock.now())
     assert "left engaged err 0.0" in text and "right engaged" in text and "e-stops 0" in text
     await daemon.shutdown()
+
+
+def test_a_reason_s_cause_leaves_out_its_details_and_figures() -> None:
+    assert reason_cause("leader late by 0.031 s") == "leader late by … s"
+    assert reason_cause("refused: gap too large: shoulder_pan 0.52 rad") == "refused"
+    assert reason_cause("release the pedal, then press it to engage") == (
+        "release the pedal, then press it to engage"
+    )
+    assert reason_cause("") == ""
+
+
+async def test_each_change_of_mode_or_cause_is_one_log_line_and_the_report_sums_them(
+    setup: Setup, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO, logger="sparkd.control.arm_control")
+    daemon, _clock, _ = sim_daemon(setup)
+    await daemon.run(3.0)
+    said = [r.getMessage() for r in caplog.records if getattr(r, "arm", None) == "left"]
+    assert said == ["left: idle: pedal up", "left: aligning", "left: engaged",
+                    "left: stopped: motion disabled by the daemon"]  # fmt: skip
+    left = report(daemon, "local", "sim", "sim", 3.0)["arms"]["left"]
+    assert left["mode"] == "engaged" and left["reason"] == ""  # at the run's end
+    # The demo presses its pedals at 0.5 s; the shutdown's ramp to rest is the arm's last.
+    assert left["still_s"] == {
+        "pedal up": pytest.approx(0.5, abs=0.01),
+        "motion disabled by the daemon": pytest.approx(0.1, abs=0.05),
+    }
+    assert left["stops"] == {"motion disabled by the daemon": 1}
 
 
 async def test_glove_buzzes_on_contact_while_engaged_and_stops_on_disengage(setup: Setup) -> None:

@@ -186,3 +186,36 @@ async def test_sim_esp32_prints_ptys_that_stream_leader_frames(setup: Setup) -> 
         proc.terminate()
         await proc.wait()
     assert proc.returncode == 0  # SIGTERM ends it cleanly
+
+
+async def test_a_pedal_held_from_the_start_is_named_as_the_reason_the_arm_does_not_move(
+    tmp_path: Path,
+) -> None:
+    """A new user's first run: SPARK's published firmware on a pty, its pedal held from the
+    start. The status line, the log and the report all say what to do."""
+    clock = RealClock()
+    leader = Esp32Emulator(replace(nearby(), pedal=((0.0, math.inf),)), RAW, clock,
+                           protocol="json")  # fmt: skip
+    cal = tmp_path / "calibration.toml"
+    write_calibration(cal, {"left": RAW})
+    report = tmp_path / "r.json"
+    frames = asyncio.create_task(leader.run())
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "sparkd.cli", "run", "--clock", "real", "--duration", "4",
+        "--leader", f"serial:left={leader.path}", "--calibration", str(cal), "--status",
+        "--report", str(report), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    _, err = await proc.communicate()
+    frames.cancel()
+    leader.unplug()
+    assert proc.returncode == 0, err.decode()
+    why = "release the pedal, then press it to engage"
+    lines = err.decode().splitlines()
+    assert any(f"left idle ({why}) err" in line for line in lines if " Hz | " in line)
+    # One log line when the reason began, none for the seconds it lasted.
+    said = [line.removeprefix("sparkd: left: ") for line in lines if "sparkd: left: " in line]
+    assert said[-2:] == [f"idle: {why}", "idle: motion disabled by the daemon"]
+    assert said.count(f"idle: {why}") == 1
+    left = json.loads(report.read_text())["arms"]["left"]
+    assert left["mode"] == "idle" and left["reason"] == why
+    assert left["still_s"][why] > 2.0 and left["engaged_s"] == 0.0

@@ -19,6 +19,7 @@ from drivers.robotiq import RobotiqGripper, RobotiqParams
 from sim.fault_port import ask
 from sparkd.bench.ur import counted
 from sparkd.control.signals import recover_on_signal
+from sparkd.service import metrics
 from sparkd.setup.config import Setup, with_follower
 from sparkd.timing.clock import RealClock
 from sparkd.wiring.robot import build_ur, open_ur_arms
@@ -64,6 +65,11 @@ async def test_a_killed_worker_stops_the_arm_and_only_the_pedal_moves_it_again(
             # realtime UR link tests' to judge, not this one's on a loaded machine.
             await until(lambda: at_rest(hosts[0]), 3.0, "the watchdog stopped the arm")
             await until(lambda: left.restarts == 1 and left.streaming, 10.0, "a new worker")
+            (restarts,) = metrics.ur_links(arms)()  # what the metrics endpoint serves
+            assert [(s.labels["arm"], s.value) for s in restarts.samples] == [
+                ("left", 1),
+                ("right", 0),
+            ]
             # The pedal is still down: the guard waits for it to come up and go down again.
             for _ in range(50):
                 assert await max_speed(hosts[0]) < 1e-3

@@ -18,6 +18,7 @@ from pathlib import Path
 from sparkd.bench.browser import bench_browser_latency
 from sparkd.bench.demo_daemon import run_demo_daemon
 from sparkd.bench.force import bench_force
+from sparkd.bench.metrics import bench_metrics
 from sparkd.bench.record import bench_record
 from sparkd.bench.remote import bench_remote
 from sparkd.bench.serial import bench_serial
@@ -98,6 +99,7 @@ async def _all(config: Path, duration_s: float, out_dir: Path) -> dict[str, dict
     results.update(bench_force(setup))
     results.update(await bench_ur(setup, duration_s))
     results.update(await bench_record(setup, duration_s))
+    results.update(await bench_metrics(setup, duration_s))
     results.update(await bench_remote(setup, duration_s))
     results.update(await bench_browser_latency(out_dir, setup, duration_s))
     return results

@@ -1,6 +1,7 @@
 """The `sparkd` command: `run` (the default), `operator`, `check`, `calibrate`, `bench`,
-`trials`, `service` and `sim`. Each command's modules load only when it runs: `sparkd sim ur` never loads
-torch, and `run --backend ur` with the mirror follower loads neither torch nor MuJoCo."""
+`trials`, `service` and `sim`. Each command's modules load only when it runs: `sparkd sim ur`
+never loads torch, and `run --backend ur` with the mirror follower loads neither torch nor
+MuJoCo."""
 
 from __future__ import annotations
 

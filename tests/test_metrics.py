@@ -1,0 +1,167 @@
+"""The Prometheus endpoint: its text as Prometheus' own checker reads it, and its counters
+moving with a scripted protective stop on the simulated bench."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import signal
+import socket
+import subprocess
+import sys
+import urllib.request
+from pathlib import Path
+
+import pytest
+from prometheus_client.parser import text_string_to_metric_families
+
+from sparkd.service.metrics import DaemonMetrics
+from sparkd.service.metrics_endpoint import MetricsEndpoint
+from sparkd.setup.config import ConfigError, Setup
+from sparkd.setup.service_params import MetricsParams
+from sparkd.timing.clock import RealClock
+from sparkd.wiring.leaders import make_leaders
+from sparkd.wiring.robot import build_sim
+from tests.support.configs import copy_configs
+from tests.support.ur import until
+
+SPARKD = str(Path(sys.executable).parent / "sparkd")
+Samples = dict[tuple[str, tuple[tuple[str, str], ...]], float]
+
+
+async def scrape(port: int) -> str:
+    url = f"http://127.0.0.1:{port}/metrics"
+
+    def get() -> str:
+        with urllib.request.urlopen(url, timeout=10) as response:
+            return response.read().decode()
+
+    return await asyncio.to_thread(get)
+
+
+def samples(text: str) -> Samples:
+    """Every sample by name and labels."""
+    return {(s.name, tuple(sorted(s.labels.items()))): s.value
+            for family in text_string_to_metric_families(text) for s in family.samples}  # fmt: skip
+
+
+def promtool(text: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["promtool", "check", "metrics"], input=text, capture_output=True,
+                          text=True, check=False)  # fmt: skip
+
+
+@pytest.mark.promtool
+async def test_the_metrics_pass_promtool_and_count_a_scripted_protective_stop(
+    setup: Setup,
+) -> None:
+    clock = RealClock()
+    daemon = build_sim(setup, clock, make_leaders("scripted:demo", setup, clock)[0])
+    endpoint = MetricsEndpoint(DaemonMetrics(daemon), MetricsParams(port=0, refresh_s=0.1))
+    await endpoint.start()
+    assert endpoint.port is not None
+    daemon.add_service(endpoint.run)
+    left = daemon.controls["left"]
+    pstops = ("sparkd_arm_protective_stops_total", (("arm", "left"),))
+    stops = ("sparkd_arm_stops_total", (("arm", "left"), ("cause", "protective stop")))
+    engaged = ("sparkd_arm_mode", (("arm", "left"), ("sparkd_arm_mode", "engaged")))
+    daemon.start()
+    try:
+        await until(lambda: left.snapshot.engaged, 30.0, "the left arm engaged")
+        before: Samples = {}
+
+        async def shows_engaged() -> bool:
+            before.update(samples(text := await scrape(endpoint.port)))
+            before["text"] = text  # type: ignore[assignment]
+            return before.get(engaged) == 1.0
+
+        await until(shows_engaged, 30.0, "a scrape showing the arm engaged")
+        checked = promtool(str(before.pop("text")))
+        assert checked.returncode == 0 and checked.stdout + checked.stderr == "", checked.stderr
+        assert before[pstops] == 0 and stops not in before
+        assert before[("sparkd_control_ticks_total", ())] > 0
+        left.arm.protective_stop()  # the scripted e-stop
+        await until(lambda: left.snapshot.protective_stop, 5.0, "the guard saw the stop")
+        after: Samples = {}
+
+        async def counted() -> bool:
+            after.update(samples(await scrape(endpoint.port)))
+            return after.get(pstops) == 1.0
+
+        await until(counted, 30.0, "a scrape counting the protective stop")
+    finally:
+        await daemon.shutdown()
+    assert after[stops] == 1.0 and after[engaged] == 0.0
+    assert after[("sparkd_arm_mode", (("arm", "left"), ("sparkd_arm_mode", "protective_stop")))]
+    ticks = ("sparkd_control_ticks_total", ())
+    assert after[ticks] > before[ticks]
+    period = ("sparkd_control_tick_period_seconds_count", ())
+    assert after[period] > before[period] > 0
+    seconds = ("sparkd_arm_engaged_seconds_total", (("arm", "left"),))
+    assert after[seconds] >= before[seconds] > 0
+
+
+@pytest.mark.promtool
+def test_promtool_reports_a_badly_named_counter() -> None:
+    """The check above can fail: a counter without `_total` is reported."""
+    bad = "# HELP sparkd_stops Stops.\n# TYPE sparkd_stops counter\nsparkd_stops 1\n"
+    checked = promtool(bad)
+    assert 'counter metrics should have "_total" suffix' in checked.stdout + checked.stderr
+
+
+async def test_a_port_in_use_is_refused_naming_the_setting(setup: Setup) -> None:
+    clock = RealClock()
+    daemon = build_sim(setup, clock, make_leaders("scripted:demo", setup, clock)[0])
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    port = taken.getsockname()[1]
+    endpoint = MetricsEndpoint(DaemonMetrics(daemon), MetricsParams(port=port))
+    with pytest.raises(ConfigError, match=rf"service.metrics: cannot listen on 127.0.0.1:{port}"):
+        await endpoint.start()
+    taken.close()
+
+
+@pytest.mark.promtool
+@pytest.mark.slow  # three software-rendered scene cameras start
+async def test_sparkd_run_serves_the_remote_link_camera_and_recording_metrics(
+    tmp_path: Path,
+) -> None:
+    metrics = "[service.metrics]\nenabled = true\nport = 0\nrefresh_s = 0.2\n"
+    config = copy_configs(tmp_path, "[remote]\nport = 0\n" + metrics)
+    proc = await asyncio.create_subprocess_exec(
+        SPARKD, "run", "--config", str(config), "--mode", "remote-basic",
+        "--record", str(tmp_path / "data"), "--duration", "120",
+        stderr=asyncio.subprocess.PIPE,
+    )  # fmt: skip
+    assert proc.stderr is not None
+    try:
+        url = ""
+        while not url:
+            line = (await asyncio.wait_for(proc.stderr.readline(), 60.0)).decode()
+            assert line, "the daemon ended before its metrics endpoint listened"
+            url = line.split("metrics at ", 1)[1].strip() if "metrics at " in line else ""
+        port = int(url.rsplit(":", 1)[1].split("/")[0])
+        front = ("sparkd_camera_frames_total", (("camera", "front"),))
+        seen: Samples = {}
+
+        async def front_delivers() -> bool:
+            text = await scrape(port)
+            seen.clear()
+            seen.update(samples(text))
+            seen["text"] = text  # type: ignore[assignment]
+            return seen.get(front, 0) > 0
+
+        await until(front_delivers, 90.0, "the front camera's frames counted")
+        checked = promtool(str(seen.pop("text")))
+        assert checked.returncode == 0 and checked.stdout + checked.stderr == "", checked.stderr
+        assert seen[("sparkd_remote_operator_connected", ())] == 0
+        assert math.isnan(seen[("sparkd_remote_leader_delay_seconds", ())])
+        assert seen[("sparkd_recording_active", ())] == 0  # no arm engaged: no episode
+        assert seen[("sparkd_recording_episodes_total", ())] == 0
+        assert ("sparkd_camera_fps", (("camera", "left_wrist"),)) in seen
+    finally:
+        if proc.returncode is None:
+            proc.send_signal(signal.SIGTERM)
+        stderr = (await asyncio.wait_for(proc.stderr.read(), 60.0)).decode()
+        await proc.wait()
+    assert proc.returncode == 0, stderr
