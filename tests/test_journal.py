@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from sparkd.service.journal import JournalHandler, configure_logging
+from sparkd.service.journal import PROJECT, JournalHandler, configure_logging
 from tests.support.journal import JournalSocket
 
 log = logging.getLogger("sparkd.control.arm_control")
@@ -28,14 +28,16 @@ def journal(tmp_path: Path) -> Iterator[JournalSocket]:
 def _root_restored() -> Iterator[None]:
     """The tests reconfigure the root logger; each leaves it as it found it."""
     root = logging.getLogger()
-    handlers, level = root.handlers[:], root.level
+    handlers = root.handlers[:]
+    levels = {name: logging.getLogger(name).level for name in ("", *PROJECT)}
     yield
     for handler in root.handlers[:]:
         if handler not in handlers:
             root.removeHandler(handler)
             handler.close()
     root.handlers[:] = handlers
-    root.setLevel(level)
+    for name, level in levels.items():
+        logging.getLogger(name).setLevel(level)
 
 
 def _journal_stream(path: Path, monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]

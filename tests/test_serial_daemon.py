@@ -131,20 +131,29 @@ async def test_the_published_json_firmware_at_30hz_drives_a_sim_arm(
         emulator.unplug()
 
 
+async def _sparkd_run(
+    tmp_path: Path, duration_s: float, leader: str, *args: str
+) -> tuple[asyncio.subprocess.Process, Path]:
+    """`sparkd run` on the simulated bench from the leader `leader` with its calibration
+    written first; the process and where its report will be."""
+    cal = tmp_path / "calibration.toml"
+    write_calibration(cal, {"left": RAW})
+    report = tmp_path / "r.json"
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "sparkd.cli", "run", "--clock", "real", "--duration",
+        str(duration_s), "--leader", leader, "--calibration", str(cal), "--report", str(report),
+        *args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    return proc, report
+
+
 async def test_the_cli_runs_the_sim_arms_from_serial_leader_and_glove(tmp_path: Path) -> None:
     clock = RealClock()
     leader = Esp32Emulator(replace(nearby(), pedal=()), RAW, clock)
     glove = GloveEmulator(clock)
-    cal = tmp_path / "calibration.toml"
-    write_calibration(cal, {"left": RAW})
-    report = tmp_path / "r.json"
     frames = asyncio.create_task(leader.run())
-    proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "sparkd.cli", "run", "--clock", "real", "--duration", "6",
-        "--leader", f"serial:{leader.path}", "--glove", f"serial:left={glove.path}",
-        "--calibration", str(cal), "--report", str(report),
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-    )  # fmt: skip
+    proc, report = await _sparkd_run(tmp_path, 6.0, f"serial:{leader.path}",
+                                     "--glove", f"serial:left={glove.path}")  # fmt: skip
     # The daemon is up once its haptics loop talks to the glove; only then is the pedal pressed
     # (a pedal held since the daemon started would rightly not engage).
     await asyncio.wait_for(glove.changed.wait(), 30.0)
@@ -196,15 +205,8 @@ async def test_a_pedal_held_from_the_start_is_named_as_the_reason_the_arm_does_n
     clock = RealClock()
     leader = Esp32Emulator(replace(nearby(), pedal=((0.0, math.inf),)), RAW, clock,
                            protocol="json")  # fmt: skip
-    cal = tmp_path / "calibration.toml"
-    write_calibration(cal, {"left": RAW})
-    report = tmp_path / "r.json"
     frames = asyncio.create_task(leader.run())
-    proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "sparkd.cli", "run", "--clock", "real", "--duration", "4",
-        "--leader", f"serial:left={leader.path}", "--calibration", str(cal), "--status",
-        "--report", str(report), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-    )  # fmt: skip
+    proc, report = await _sparkd_run(tmp_path, 4.0, f"serial:left={leader.path}", "--status")
     _, err = await proc.communicate()
     frames.cancel()
     leader.unplug()

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sparkd.service.journal import set_level
 from sparkd.service.notify import Notifier
 from sparkd.service.readiness import announce
 from sparkd.service.reload import Reloader, changed
@@ -216,8 +217,8 @@ def test_a_reload_applies_the_glove_map_and_log_level_and_refuses_the_rest(
                        "a restart: glove.map.rate_hz, guard.stop_decel_rad_s2")  # fmt: skip
     assert daemon.haptics.maps["left"].params.saturation_n == 20.0
     assert daemon.haptics.maps["left"].params.rate_hz == setup.glove.map.rate_hz
-    assert logging.getLogger().level == logging.DEBUG
-    logging.getLogger().setLevel(logging.WARNING)
+    assert logging.getLogger("sparkd").level == logging.DEBUG
+    set_level("info")
     # Asked again, the refused changes are refused again; nothing is applied twice.
     assert reload().startswith("nothing to apply; not applied, needs a restart: glove.map.rate")
     config.write_text("this is not TOML [")

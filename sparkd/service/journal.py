@@ -135,6 +135,15 @@ def configure_logging(level: str, stream: TextIO = sys.stderr,
     return where
 
 
+PROJECT = ("sparkd", "drivers", "controllers", "sim")
+"""The packages whose records `set_level` sets the level of; every other library's (aiortc's
+ICE checks at info, say) stays at warning."""
+
+
 def set_level(level: str) -> None:
-    """The lowest level logged from now on ("debug" … "error")."""
-    logging.getLogger().setLevel(level.upper())
+    """The lowest level sparkd logs from now on ("debug" … "error"); other libraries log their
+    warnings and above, or above `level` where that is higher."""
+    value = logging.getLevelName(level.upper())
+    for name in PROJECT:
+        logging.getLogger(name).setLevel(value)
+    logging.getLogger().setLevel(max(value, logging.WARNING))
