@@ -15,14 +15,21 @@ from pathlib import Path
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
+from drivers.camera.test_pattern import TestPatternCamera
+from sparkd.service import metrics
 from sparkd.service.metrics import DaemonMetrics
 from sparkd.service.metrics_endpoint import MetricsEndpoint
 from sparkd.setup.config import ConfigError, Setup
+from sparkd.setup.modes import Mode
+from sparkd.setup.remote_params import RemoteParams
 from sparkd.setup.service_params import MetricsParams
+from sparkd.testing.simulated_robot import simulated_robot
 from sparkd.timing.clock import RealClock
 from sparkd.wiring.leaders import make_leaders
 from sparkd.wiring.robot import build_sim
 from tests.support.configs import copy_configs
+from tests.support.peers import connect
+from tests.support.remote import token
 from tests.support.ur import until
 
 SPARKD = str(Path(sys.executable).parent / "sparkd")
@@ -126,8 +133,8 @@ async def test_a_port_in_use_is_refused_naming_the_setting(setup: Setup) -> None
 async def test_sparkd_run_serves_the_remote_link_camera_and_recording_metrics(
     tmp_path: Path,
 ) -> None:
-    metrics = "[service.metrics]\nenabled = true\nport = 0\nrefresh_s = 0.2\n"
-    config = copy_configs(tmp_path, "[remote]\nport = 0\n" + metrics)
+    endpoint = "[service.metrics]\nenabled = true\nport = 0\nrefresh_s = 0.2\n"
+    config = copy_configs(tmp_path, "[remote]\nport = 0\n" + endpoint)
     proc = await asyncio.create_subprocess_exec(
         SPARKD, "run", "--config", str(config), "--mode", "remote-basic",
         "--record", str(tmp_path / "data"), "--duration", "120",
@@ -165,3 +172,30 @@ async def test_sparkd_run_serves_the_remote_link_camera_and_recording_metrics(
         stderr = (await asyncio.wait_for(proc.stderr.read(), 60.0)).decode()
         await proc.wait()
     assert proc.returncode == 0, stderr
+
+
+async def test_the_round_trip_is_the_operator_links_from_its_rtcp_reports(setup: Setup) -> None:
+    camera = TestPatternCamera(320, 240, 30.0)
+    setup = setup.model_copy(update={"remote": RemoteParams(port=0)})
+    async with simulated_robot(setup, Mode.REMOTE_BASIC, {"front": camera}) as (_, remote):
+        await remote.measure_round_trip()
+        assert remote.round_trip_s is None  # no operator
+        tracks: list = []
+        status, pc, _ = await connect(remote.signalling.url, "operator", token(remote),
+                                      video=tracks)  # fmt: skip
+        assert status == 200 and pc is not None
+        try:
+            await until(lambda: tracks, 10.0, "the video track")
+
+            async def measured() -> bool:
+                await asyncio.wait_for(tracks[0].recv(), 10.0)  # a receiver reports as it plays
+                await remote.measure_round_trip()
+                return remote.round_trip_s is not None
+
+            await until(measured, 30.0, "a round trip from the receiver's reports")
+            (*_, served) = (f for f in metrics.remote_link(remote)()
+                            if f.name == "sparkd_remote_round_trip_seconds")  # fmt: skip
+        finally:
+            await pc.close()
+    assert 0 < remote.round_trip_s < 0.5  # loopback
+    assert served.samples[0].value == remote.round_trip_s

@@ -9,12 +9,14 @@ from __future__ import annotations
 import asyncio
 import http.client
 import multiprocessing
+import os
 import threading
 import time
 import urllib.request
 from multiprocessing.connection import Connection
 
 from sparkd.bench.demo_daemon import demo_daemon, run_demo_daemon
+from sparkd.control.daemon import Daemon
 from sparkd.service.metrics import DaemonMetrics
 from sparkd.service.metrics_endpoint import MetricsEndpoint
 from sparkd.setup.config import Setup
@@ -30,35 +32,49 @@ RATE_HZ = 50.0
 
 
 async def bench_metrics(setup: Setup, duration_s: float) -> dict[str, dict[str, object]]:
-    """Scraped against no endpoint, in turn (`PAIRS` pairs of `duration_s` runs)."""
-    plain, scraped, gathers = Samples(), Samples(), Samples()
+    """Scraped against no endpoint, in turn (`PAIRS` rounds of `duration_s` runs): the storm's
+    clients at the daemon's own priority, as a Prometheus server on the robot PC would run,
+    and niced (19), which leaves what the endpoint itself costs the daemon."""
+    plain, scraped, niced, gathers = Samples(), Samples(), Samples(), Samples()
     scrapes = 0
     for _ in range(PAIRS):
         daemon = await run_demo_daemon(setup, duration_s)
         _extend(plain, daemon.control_loop.period)
-        daemon = demo_daemon(setup)
-        metrics = _Timed(DaemonMetrics(daemon), gathers)
-        endpoint = MetricsEndpoint(metrics, MetricsParams(port=0, refresh_s=1.0))  # type: ignore[arg-type]
-        await endpoint.start()
-        assert endpoint.port is not None
-        daemon.add_service(endpoint.run)
-        here, there = multiprocessing.get_context("spawn").Pipe()
-        storm = multiprocessing.get_context("spawn").Process(
-            target=scrape_storm, args=(there, endpoint.port, CLIENTS, duration_s), daemon=True
-        )
-        storm.start()
-        await daemon.run(duration_s)
-        scrapes += await asyncio.to_thread(here.recv)
-        storm.join()
-        _extend(scraped, daemon.control_loop.period)
-    rate = {"unit": "1/s", "value": scrapes / (PAIRS * duration_s), "clients": CLIENTS,
-             "bound": CLIENTS * RATE_HZ}  # fmt: skip
+        for nice, into in ((0, scraped), (19, niced)):
+            daemon, count = await _stormed(setup, duration_s, nice, gathers)
+            _extend(into, daemon.control_loop.period)
+            scrapes += count
+    rate = {"unit": "1/s", "value": scrapes / (2 * PAIRS * duration_s), "clients": CLIENTS,
+            "bound": CLIENTS * RATE_HZ}  # fmt: skip
     return {
         "metrics.tick_period_us": scraped.entry(),
+        "metrics.tick_period_us.niced_storm": niced.entry(),
         "metrics.tick_period_us.baseline": plain.entry(),
         "metrics.scrapes_per_s": rate,
         "metrics.gather_us": gathers.entry(),
     }
+
+
+async def _stormed(
+    setup: Setup, duration_s: float, nice: int, gathers: Samples
+) -> tuple[Daemon, int]:
+    """The demo daemon with its endpoint under a storm whose clients run at `nice`; the
+    daemon after `duration_s`, and the scrapes answered."""
+    daemon = demo_daemon(setup)
+    metrics = _Timed(DaemonMetrics(daemon), gathers)
+    endpoint = MetricsEndpoint(metrics, MetricsParams(port=0, refresh_s=1.0))  # type: ignore[arg-type]
+    await endpoint.start()
+    assert endpoint.port is not None
+    daemon.add_service(endpoint.run)
+    context = multiprocessing.get_context("spawn")
+    here, there = context.Pipe()
+    args = (there, endpoint.port, CLIENTS, duration_s, nice)
+    storm = context.Process(target=scrape_storm, args=args, daemon=True)
+    storm.start()
+    await daemon.run(duration_s)
+    count = await asyncio.to_thread(here.recv)
+    storm.join()
+    return daemon, count
 
 
 class _Timed:
@@ -79,8 +95,10 @@ def _extend(into: Samples, samples: Samples) -> None:
         into.record(float(value))
 
 
-def scrape_storm(conn: Connection, port: int, clients: int, duration_s: float) -> None:
-    """The storm's process: `clients` threads scraping for `duration_s`; sends the count."""
+def scrape_storm(conn: Connection, port: int, clients: int, duration_s: float, nice: int) -> None:
+    """The storm's process at `nice`: `clients` threads scraping for `duration_s`; sends the
+    count."""
+    os.nice(nice)
     url = f"http://127.0.0.1:{port}/metrics"
     end = time.monotonic() + duration_s
     counts = [0] * clients
