@@ -4,6 +4,7 @@ reload on SIGHUP."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import os
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from sim.fault_port import ask
 from sparkd.service.journal import set_level
 from sparkd.service.notify import Notifier
 from sparkd.service.readiness import announce
@@ -34,6 +36,8 @@ from tests.support.gloves import RecordingGlove
 from tests.support.notify import NotifySocket
 
 SPARKD = str(Path(sys.executable).parent / "sparkd")
+RUNTIME_PLAYING = 2
+"""RTDE's `runtime_state` while the controller plays a program."""
 
 
 def _install(tmp_path: Path, *args: str) -> Path:
@@ -230,3 +234,41 @@ def test_changed_names_every_differing_setting() -> None:
     old = {"a": 1, "b": {"c": 2, "d": [1, 2]}, "e": 0}
     new = {"a": 1, "b": {"c": 3, "d": [1, 2, 3]}, "f": 0}
     assert changed(old, new) == ["b.c", "b.d", "e", "f"]
+
+
+@pytest.mark.ur
+@pytest.mark.realtime  # the link workers at 500 Hz on the real clock
+async def test_on_the_ur_backend_ready_comes_once_both_links_stream(tmp_path: Path) -> None:
+    emulator = subprocess.Popen([SPARKD, "sim", "ur", "--duration", "60"],
+                                stdout=subprocess.PIPE, text=True)  # fmt: skip
+    manager = NotifySocket(tmp_path / "notify")
+    report = tmp_path / "r.json"
+    try:
+        assert emulator.stdout is not None
+        line = emulator.stdout.readline()
+        assert line.startswith("UR controllers on "), line
+        hosts = line.removeprefix("UR controllers on ").strip().split(", ")
+        proc = subprocess.Popen(
+            [SPARKD, "run", "--backend", "ur", "--leader", "scripted:demo", "--report",
+             str(report)],
+            env=_environment(manager, 2.0), stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        try:
+            ready = await asyncio.to_thread(manager.until, "READY", 60.0)
+            assert "left, right linked" in ready["STATUS"]
+            for host in hosts:  # both controllers play the control script and take commands
+                stats = await ask(host, "stats")
+                assert stats["runtime_state"] == RUNTIME_PLAYING, stats
+                assert sum(stats["commands"].values()) > 0, stats
+            proc.send_signal(signal.SIGTERM)
+            await asyncio.to_thread(manager.until, "STOPPING", 10.0)
+            _, err = await asyncio.to_thread(proc.communicate, None, 60)
+        finally:
+            proc.kill()
+        assert proc.returncode == 0, err
+    finally:
+        emulator.send_signal(signal.SIGINT)
+        emulator.wait(timeout=10)
+        manager.close()
+    result = json.loads(report.read_text())
+    realtime.record(result["overruns"] / (result["ticks"] + result["overruns"]))
