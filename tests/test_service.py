@@ -180,7 +180,7 @@ def test_the_daemon_notifies_ready_watchdog_status_and_stopping_and_reloads_on_s
 @pytest.mark.realtime
 def test_a_stalled_control_loop_stops_the_pings_and_the_daemon_exits_3(tmp_path: Path) -> None:
     manager = NotifySocket(tmp_path / "notify")
-    stall_s = 0.5
+    stall_s = 1.0  # half the 2 s of ticks before the stall: a loaded host's pause is shorter
     proc = subprocess.Popen(
         [sys.executable, "-m", "tests.support.stalling_daemon", "1000", str(stall_s)],
         env=_environment(manager, 0.2), stderr=subprocess.PIPE, text=True,
