@@ -4,6 +4,7 @@ lines on stderr where that socket is missing, and the plain lines elsewhere."""
 
 from __future__ import annotations
 
+import io
 import logging
 import os
 from collections.abc import Iterator
@@ -11,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from sparkd.service.journal import PROJECT, JournalHandler, configure_logging
+from sparkd.service.journal import PROJECT, JournalHandler, PrefixFormatter, configure_logging
 from tests.support.journal import JournalSocket
 
 log = logging.getLogger("sparkd.control.arm_control")
@@ -125,3 +126,18 @@ def test_on_a_terminal_or_a_file_lines_stay_plain(
     assert (
         tmp_path / "stderr"
     ).read_text() == "sparkd: left: stopped: arm state stale for 0.012 s\n"
+
+
+def test_a_record_the_journal_refuses_goes_to_stderr_instead(tmp_path: Path) -> None:
+    """journald gone (or its queue full): the record is not lost, and nothing waits for it."""
+    out = io.StringIO()
+    fallback = logging.StreamHandler(out)
+    fallback.setFormatter(PrefixFormatter())
+    handler = JournalHandler(str(tmp_path / "nobody-listens"), fallback)
+    log.addHandler(handler)
+    try:
+        log.warning("right: stopped: no leader sample", extra={"arm": "right"})
+    finally:
+        log.removeHandler(handler)
+        handler.close()
+    assert out.getvalue() == "<4>right: stopped: no leader sample\n"

@@ -73,14 +73,18 @@ def encode(values: dict[str, str]) -> bytes:
 
 
 class JournalHandler(logging.Handler):
-    """Sends each record to journald's native socket at `address`; a record the socket refuses
-    goes to `fallback` (stderr's prefixed line) instead of being lost."""
+    """Sends each record to journald's native socket at `address`, never waiting; a record the
+    socket refuses (its queue full, journald gone) goes to `fallback` (stderr's prefixed line)
+    instead of being lost."""
 
     def __init__(self, address: str = JOURNAL_SOCKET, fallback: logging.Handler | None = None):
         super().__init__()
         self.address = address
         self.fallback = fallback
         self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+        # Records are logged from the control tick (an arm's change of mode): a journal slow to
+        # take them must not hold it up.
+        self._socket.setblocking(False)
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
