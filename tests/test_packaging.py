@@ -33,8 +33,8 @@ def test_a_wheel_install_runs_the_default_setup(tmp_path: Path) -> None:
     names = zipfile.ZipFile(wheel).namelist()
     tops = {n.split("/")[0] for n in names if not n.startswith("sparkd-")}
     assert tops == {"sparkd", "drivers", "controllers", "sim"}
-    for data in ("sparkd/configs/sim.toml", "sparkd/remote/viewer/index.html",
-                 "controllers/force/presets.toml"):  # fmt: skip
+    for data in ("sparkd/configs/sim.toml", "sparkd/configs/sparkd.service",
+                 "sparkd/remote/viewer/index.html", "controllers/force/presets.toml"):  # fmt: skip
         assert data in names
     target = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(target)
