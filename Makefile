@@ -53,8 +53,9 @@ test: system-test install lerobot lint
 # docs/service.md says what the unit does.
 CONFIG ?= sparkd/configs/lab.example.toml
 MODE ?= local
+UNIT_DIR ?= /etc/systemd/system
 install-service: install
-	$(VENV)/bin/sparkd service install --config $(CONFIG) --mode $(MODE)
+	$(VENV)/bin/sparkd service install --config $(CONFIG) --mode $(MODE) --unit-dir $(UNIT_DIR)
 
 # The fast inner loop: no browser, TURN server, emulated UR controllers, gcc, LeRobot, systemd or
 # Prometheus tools, slow or

@@ -71,6 +71,25 @@ def test_the_installed_unit_passes_systemd_analyze_verify(tmp_path: Path) -> Non
 
 
 @pytest.mark.systemd
+def test_make_install_service_writes_a_unit_for_the_lab_setup(tmp_path: Path) -> None:
+    root = Path(__file__).resolve().parent.parent
+    venv = Path(sys.executable).parent.parent
+    # `-o install`: the environment is set up already (the test runs in it).
+    done = subprocess.run(
+        ["make", "-s", "-o", "install", "install-service", f"VENV={venv}",
+         f"UNIT_DIR={tmp_path}", "MODE=remote-fgc"],
+        cwd=root, capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    unit = tmp_path / "sparkd.service"
+    assert f"--config {root / 'sparkd/configs/lab.example.toml'} --mode remote-fgc" in (
+        unit.read_text()
+    )
+    verified = _verify(unit)
+    assert verified.returncode == 0 and verified.stdout + verified.stderr == "", verified.stderr
+
+
+@pytest.mark.systemd
 def test_systemd_analyze_verify_reports_a_bad_option(tmp_path: Path) -> None:
     """The check above can fail: a watchdog timeout systemd cannot read is reported."""
     unit = _install(tmp_path)
