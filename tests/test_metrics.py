@@ -10,6 +10,7 @@ import socket
 import subprocess
 import sys
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -46,6 +47,21 @@ async def scrape(port: int) -> str:
     return await asyncio.to_thread(get)
 
 
+async def scrape_until(
+    port: int, holds: Callable[[Samples], bool], what: str, timeout_s: float = 30.0
+) -> tuple[str, Samples]:
+    """Scrape until the samples are such that `holds`; the last scrape's text and samples."""
+    last: list[tuple[str, Samples]] = []
+
+    async def check() -> bool:
+        text = await scrape(port)
+        last[:] = [(text, samples(text))]
+        return holds(last[-1][1])
+
+    await until(check, timeout_s, what)
+    return last[-1]
+
+
 def samples(text: str) -> Samples:
     """Every sample by name and labels."""
     return {(s.name, tuple(sorted(s.labels.items()))): s.value
@@ -74,27 +90,16 @@ async def test_the_metrics_pass_promtool_and_count_a_scripted_protective_stop(
     daemon.start()
     try:
         await until(lambda: left.snapshot.engaged, 30.0, "the left arm engaged")
-        before: Samples = {}
-
-        async def shows_engaged() -> bool:
-            before.update(samples(text := await scrape(endpoint.port)))
-            before["text"] = text  # type: ignore[assignment]
-            return before.get(engaged) == 1.0
-
-        await until(shows_engaged, 30.0, "a scrape showing the arm engaged")
-        checked = promtool(str(before.pop("text")))
+        text, before = await scrape_until(endpoint.port, lambda s: s.get(engaged) == 1.0,
+                                          "a scrape showing the arm engaged")  # fmt: skip
+        checked = promtool(text)
         assert checked.returncode == 0 and checked.stdout + checked.stderr == "", checked.stderr
         assert before[pstops] == 0 and stops not in before
         assert before[("sparkd_control_ticks_total", ())] > 0
         left.arm.protective_stop()  # the scripted e-stop
         await until(lambda: left.snapshot.protective_stop, 5.0, "the guard saw the stop")
-        after: Samples = {}
-
-        async def counted() -> bool:
-            after.update(samples(await scrape(endpoint.port)))
-            return after.get(pstops) == 1.0
-
-        await until(counted, 30.0, "a scrape counting the protective stop")
+        _, after = await scrape_until(endpoint.port, lambda s: s.get(pstops) == 1.0,
+                                      "a scrape counting the protective stop")  # fmt: skip
     finally:
         await daemon.shutdown()
     assert after[stops] == 1.0 and after[engaged] == 0.0
@@ -149,17 +154,9 @@ async def test_sparkd_run_serves_the_remote_link_camera_and_recording_metrics(
             url = line.split("metrics at ", 1)[1].strip() if "metrics at " in line else ""
         port = int(url.rsplit(":", 1)[1].split("/")[0])
         front = ("sparkd_camera_frames_total", (("camera", "front"),))
-        seen: Samples = {}
-
-        async def front_delivers() -> bool:
-            text = await scrape(port)
-            seen.clear()
-            seen.update(samples(text))
-            seen["text"] = text  # type: ignore[assignment]
-            return seen.get(front, 0) > 0
-
-        await until(front_delivers, 90.0, "the front camera's frames counted")
-        checked = promtool(str(seen.pop("text")))
+        text, seen = await scrape_until(port, lambda s: s.get(front, 0) > 0,
+                                        "the front camera's frames counted", 90.0)  # fmt: skip
+        checked = promtool(text)
         assert checked.returncode == 0 and checked.stdout + checked.stderr == "", checked.stderr
         assert seen[("sparkd_remote_operator_connected", ())] == 0
         assert math.isnan(seen[("sparkd_remote_leader_delay_seconds", ())])

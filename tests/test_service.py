@@ -94,7 +94,7 @@ def test_systemd_analyze_verify_reports_a_bad_option(tmp_path: Path) -> None:
     """The check above can fail: a watchdog timeout systemd cannot read is reported."""
     unit = _install(tmp_path)
     unit.write_text(unit.read_text().replace("WatchdogSec=2s", "WatchdogSec=soon"))
-    assert "WatchdogSec" in _verify(unit).stderr or "soon" in _verify(unit).stderr
+    assert "Failed to parse sec value, ignoring: soon" in _verify(unit).stderr
 
 
 def test_service_install_refuses_a_setup_that_does_not_load(tmp_path: Path) -> None:

@@ -39,10 +39,11 @@ async def bench_metrics(setup: Setup, duration_s: float) -> dict[str, dict[str, 
     scrapes = 0
     for _ in range(PAIRS):
         daemon = await run_demo_daemon(setup, duration_s)
-        _extend(plain, daemon.control_loop.period)
+        plain.extend(daemon.control_loop.period)
         for nice, into in ((0, scraped), (19, niced)):
-            daemon, count = await _stormed(setup, duration_s, nice, gathers)
-            _extend(into, daemon.control_loop.period)
+            daemon, count, gathered = await _stormed(setup, duration_s, nice)
+            gathers.extend(gathered)
+            into.extend(daemon.control_loop.period)
             scrapes += count
     rate = {"unit": "1/s", "value": scrapes / (2 * PAIRS * duration_s), "clients": CLIENTS,
             "bound": CLIENTS * RATE_HZ}  # fmt: skip
@@ -55,14 +56,12 @@ async def bench_metrics(setup: Setup, duration_s: float) -> dict[str, dict[str, 
     }
 
 
-async def _stormed(
-    setup: Setup, duration_s: float, nice: int, gathers: Samples
-) -> tuple[Daemon, int]:
+async def _stormed(setup: Setup, duration_s: float, nice: int) -> tuple[Daemon, int, Samples]:
     """The demo daemon with its endpoint under a storm whose clients run at `nice`; the
-    daemon after `duration_s`, and the scrapes answered."""
+    daemon after `duration_s`, the scrapes answered, and the gatherings' times."""
     daemon = demo_daemon(setup)
-    metrics = _Timed(DaemonMetrics(daemon), gathers)
-    endpoint = MetricsEndpoint(metrics, MetricsParams(port=0, refresh_s=1.0))  # type: ignore[arg-type]
+    metrics = DaemonMetrics(daemon)
+    endpoint = MetricsEndpoint(metrics, MetricsParams(port=0, refresh_s=1.0))
     await endpoint.start()
     assert endpoint.port is not None
     daemon.add_service(endpoint.run)
@@ -74,25 +73,7 @@ async def _stormed(
     await daemon.run(duration_s)
     count = await asyncio.to_thread(here.recv)
     storm.join()
-    return daemon, count
-
-
-class _Timed:
-    """`DaemonMetrics` with each gathering's time recorded into `samples`."""
-
-    def __init__(self, metrics: DaemonMetrics, samples: Samples) -> None:
-        self.metrics, self.samples = metrics, samples
-
-    def gather(self) -> list:  # type: ignore[type-arg]
-        began = time.perf_counter()
-        families = self.metrics.gather()
-        self.samples.record(time.perf_counter() - began)
-        return families
-
-
-def _extend(into: Samples, samples: Samples) -> None:
-    for value in samples.values():
-        into.record(float(value))
+    return daemon, count, metrics.gather_time
 
 
 def scrape_storm(conn: Connection, port: int, clients: int, duration_s: float, nice: int) -> None:

@@ -39,10 +39,10 @@ async def bench_record(setup: Setup, duration_s: float) -> dict[str, dict[str, o
     overruns = {"plain": 0, "recorded": 0}
     for _ in range(PAIRS):
         daemon = await run_demo_daemon(setup, duration_s)
-        _extend(plain, daemon.control_loop.work_time)
+        plain.extend(daemon.control_loop.work_time)
         overruns["plain"] += daemon.control_loop.overruns
         daemon, figures = await _recording(setup, duration_s)
-        _extend(recorded, daemon.control_loop.work_time)
+        recorded.extend(daemon.control_loop.work_time)
         overruns["recorded"] += daemon.control_loop.overruns
         for key, entry in figures.items():  # counts add up; rates are the last run's
             if key in out and entry["unit"] == "count":
@@ -56,11 +56,6 @@ async def bench_record(setup: Setup, duration_s: float) -> dict[str, dict[str, o
     }
     out.update(_renders(setup))
     return out
-
-
-def _extend(into: Samples, samples: Samples) -> None:
-    for value in samples.values():
-        into.record(float(value))
 
 
 async def _recording(

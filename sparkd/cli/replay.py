@@ -23,6 +23,7 @@ from sparkd.setup.modes import Mode
 from sparkd.timing.clock import Clock, RealClock, SimClock
 from sparkd.wiring.leaders import held_pedals, make_leaders
 from sparkd.wiring.robot import build_sim, build_ur, for_mode, open_ur_arms
+from sparkd.wiring.service import watch_stalls
 
 CHECK_PERIOD_S = 0.05
 """How often the replay looks whether every arm has played the whole episode [s]."""
@@ -109,6 +110,7 @@ async def prepare_replay(args: argparse.Namespace) -> Replay:
         name: _replaying(control, setup, clock, targets[name], starts[name], fps, args.speed)
         for name, control in daemon.controls.items()
     }
+    watch_stalls(daemon)  # a stalled loop ends a replay on real arms as it ends `sparkd run`
     duration = args.duration
     if duration is None and isinstance(clock, SimClock):  # simulated time needs an end
         duration = _sim_bound_s(daemon.controls, starts, setup, leaders, args.speed)

@@ -21,7 +21,7 @@ from drivers.base import Arm, ArmState, Gripper, LeaderArm, LeaderSample, Safety
 from sparkd.control.followers import FollowInput
 from sparkd.control.homing import HomingLeader
 from sparkd.control.snapshot import ArmSnapshot
-from sparkd.control.telemetry import STOPS, ArmTelemetry, reason_cause
+from sparkd.control.telemetry import STOPS, ArmTelemetry
 from sparkd.timing.clock import Clock
 
 log = logging.getLogger(__name__)
@@ -151,13 +151,14 @@ class ArmControl:
             if width is not None:
                 p = self.gripper_map.params
                 self.gripper.command(width, p.speed, p.force)
-        self.telemetry.record(state, sent_age_s, out)
+        changed = self.telemetry.record(state, sent_age_s, out)
         if homing is not None and homing.arrived and not (sample is not None and sample.pedal):
             # Home, pedal up: the operator's leader drives again after the next press.
             self.leader, homing = homing.leader, None
             self._good = self._bad = None
             log.warning("%s: home; the leader drives again once the pedal is pressed", self.name)
-        self._log_change(out, enabled)
+        if changed:
+            self._log_change(out, enabled)
         self.snapshot = ArmSnapshot(
             mode=out.mode, reason=out.reason, protective_stops=self.guard.protective_stops,
             q_rad=state.q, tcp_pose=state.tcp_pose, wrench=state.wrench,
@@ -170,14 +171,9 @@ class ArmControl:
         return out
 
     def _log_change(self, out: GuardOutput, enabled: bool) -> None:
-        """One log line for each change of the arm's mode or of the cause of its reason; a
-        warning for a stop, but for the daemon's own (`enabled` false: a shutdown, say)."""
-        was = self.snapshot
-        if out.mode is was.mode and out.reason == was.reason:
-            return
-        cause = reason_cause(out.reason)
-        if out.mode is was.mode and cause == reason_cause(was.reason):
-            return  # only a figure changed
+        """The log line of a change of the arm's mode or of the cause of its reason (a changed
+        figure is none); a warning for a stop, but for the daemon's own (`enabled` false: a
+        shutdown, say)."""
         level = logging.WARNING if out.mode in STOPS and enabled else logging.INFO
         why = f": {out.reason}" if out.reason else ""
         log.log(level, "%s: %s%s", self.name, out.mode.value, why, extra={"arm": self.name})

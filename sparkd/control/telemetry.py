@@ -43,16 +43,25 @@ class ArmTelemetry:
         self.stops: Counter[str] = Counter()
         """Stops (guard stops and protective stops), by `reason_cause` at their start."""
         self.last: GuardOutput | None = None
+        self.cause = ""
+        """`reason_cause` of the last tick's reason, worked out only when the reason changes."""
+        self._reason = ""
         self._window_error = 0.0
         self._window_force = 0.0
 
-    def record(self, state: ArmState, age_s: float, out: GuardOutput) -> None:
-        was = None if self.last is None else self.last.mode
+    def record(self, state: ArmState, age_s: float, out: GuardOutput) -> bool:
+        """Take the tick's state and guard output in; whether the arm's mode or its reason's
+        cause changed with it."""
+        # Before its first tick the guard is idle, with nothing to say.
+        was_mode = ArmMode.IDLE if self.last is None else self.last.mode
+        was_cause = self.cause
         self.last = out
+        if out.reason != self._reason:
+            self._reason, self.cause = out.reason, reason_cause(out.reason)
         if out.mode not in MOVING:
-            self.still_ticks[reason_cause(out.reason)] += 1
-        if out.mode in STOPS and out.mode is not was:
-            self.stops[reason_cause(out.reason)] += 1
+            self.still_ticks[self.cause] += 1
+        if out.mode in STOPS and out.mode is not was_mode:
+            self.stops[self.cause] += 1
         if age_s < 1.0:
             self.leader_age.record(age_s)
         self.max_speed_rad_s = max(self.max_speed_rad_s, float(np.abs(state.qd).max()))
@@ -65,6 +74,7 @@ class ArmTelemetry:
             self.tracking_error.record(error)
             self._window_error = max(self._window_error, error)
             self.engaged_ticks += 1
+        return out.mode is not was_mode or self.cause != was_cause
 
     @property
     def engaged_s(self) -> float:

@@ -71,8 +71,11 @@ class DaemonMetrics:
         self._work = Histogram(loop.work_time, WORK_BUCKETS_S)
         self._errors = {name: c.telemetry.tracking_error.count
                         for name, c in daemon.controls.items()}  # fmt: skip
+        self.gather_time = Samples()
+        """How long each gathering took on the event loop [s] (the benchmark's figure)."""
 
     def gather(self) -> list[Metric]:
+        began = time.perf_counter()
         loop = self.daemon.control_loop
         families: list[Metric] = [
             self._period.family("sparkd_control_tick_period_seconds",
@@ -85,6 +88,7 @@ class DaemonMetrics:
         families += self._arms()
         for source in self.sources:
             families += source()
+        self.gather_time.record(time.perf_counter() - began)
         return families
 
     def _arms(self) -> list[Metric]:

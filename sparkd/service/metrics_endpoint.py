@@ -33,7 +33,6 @@ class MetricsEndpoint:
                  refreshers: Iterable[Refresh] = ()) -> None:  # fmt: skip
         self.metrics, self.params, self.refreshers = metrics, params, list(refreshers)
         self.port: int | None = None
-        self.refreshes = 0
         self._process: multiprocessing.process.BaseProcess | None = None
         self._conn: Connection | None = None
         self._slot: list[list[Metric]] = []
@@ -67,7 +66,6 @@ class MetricsEndpoint:
                     await refresh()
                 self._slot[:] = [self.metrics.gather()]  # the sender takes the newest only
                 self._wake.set()
-                self.refreshes += 1
                 await asyncio.sleep(self.params.refresh_s)
         finally:
             self.close()

@@ -40,11 +40,9 @@ class Reloader:
                  load: Callable[[Path], Setup]) -> None:  # fmt: skip
         self.daemon, self.path, self.load = daemon, path, load
         self._applied = loaded.model_dump(mode="json")
-        self.reloads = 0
 
     def __call__(self) -> str:
         """Reload once; the outcome, also logged."""
-        self.reloads += 1
         try:
             new = self.load(self.path)
         except ConfigError as e:

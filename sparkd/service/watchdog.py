@@ -38,8 +38,9 @@ class Watchdog:
     def start(self) -> None:
         self._thread.start()
 
-    def _tick(self, _now_s: float) -> None:
-        now = self._last_tick = time.monotonic()
+    def _tick(self, now_s: float) -> None:
+        # The real clock's time is `time.monotonic()`, which the thread compares it with.
+        now = self._last_tick = now_s
         if self.ping_every_s is not None and now - self._pinged >= self.ping_every_s:
             assert self.notifier is not None
             self.notifier.watchdog()

@@ -24,6 +24,11 @@ class Samples:
         start = self._count % n
         return np.concatenate([self._values[start:], self._values[:start]])
 
+    def extend(self, other: Samples) -> None:
+        """Record `other`'s retained values, oldest first (runs pooled for a benchmark)."""
+        for value in other.values().tolist():
+            self.record(value)
+
     @property
     def count(self) -> int:
         """Values recorded so far, retained or not."""

@@ -16,6 +16,7 @@ from sparkd.control.daemon import Daemon
 from sparkd.control.status import Sink
 from sparkd.recording.recorder import Recorder
 from sparkd.remote.service import RemoteSide
+from sparkd.remote.signalling import url_host
 from sparkd.service import metrics
 from sparkd.service.metrics_endpoint import MetricsEndpoint
 from sparkd.service.notify import Notifier
@@ -46,8 +47,7 @@ async def attach_service(
         announce(daemon, notifier, lambda: ur_arms is None or all(a.streaming for a in
                                                                   ur_arms.values()))  # fmt: skip
         sinks.append(notifier.status)
-    if isinstance(daemon.clock, RealClock):  # simulated time has no stalls to watch
-        Watchdog(daemon, notifier, daemon.setup.service.stall_s).start()
+    watch_stalls(daemon, notifier)
     params = daemon.setup.service.metrics
     if params.enabled:
         sources = [
@@ -60,12 +60,15 @@ async def attach_service(
         endpoint = MetricsEndpoint(metrics.DaemonMetrics(daemon, sources), params, refreshers)
         await endpoint.start()
         daemon.add_service(endpoint.run)
-        print(f"sparkd: metrics at http://{_host(params.host)}:{endpoint.port}/metrics",
+        print(f"sparkd: metrics at http://{url_host(params.host)}:{endpoint.port}/metrics",
               file=sys.stderr, flush=True)  # fmt: skip
     reloader = Reloader(daemon, path, loaded, load)
     asyncio.get_running_loop().add_signal_handler(signal.SIGHUP, reloader)
     return sinks
 
 
-def _host(host: str) -> str:
-    return f"[{host}]" if ":" in host else host
+def watch_stalls(daemon: Daemon, notifier: Notifier | None = None) -> None:
+    """On the real clock, the stall exit, and `notifier`'s watchdog pings if it keeps one
+    (`sparkd.service.watchdog`); simulated time has no stalls to watch."""
+    if isinstance(daemon.clock, RealClock):
+        Watchdog(daemon, notifier, daemon.setup.service.stall_s).start()
