@@ -49,13 +49,16 @@ test: system-test install lerobot lint
 	$(VENV)/bin/pytest -q -rs
 
 # sparkd as a systemd service on this PC (as root): the unit for CONFIG (default the lab's
-# example setup), then `systemctl daemon-reload && systemctl enable --now sparkd`.
+# example setup), then `systemctl daemon-reload && systemctl enable --now sparkd`. MODE=local
+# needs LEADER, the SPARK arms the service follows (e.g. LEADER=serial); the remote modes take none.
 # docs/service.md says what the unit does.
 CONFIG ?= sparkd/configs/lab.example.toml
 MODE ?= local
+LEADER ?=
 UNIT_DIR ?= /etc/systemd/system
 install-service: install
-	$(VENV)/bin/sparkd service install --config $(CONFIG) --mode $(MODE) --unit-dir $(UNIT_DIR)
+	$(VENV)/bin/sparkd service install --config $(CONFIG) --mode $(MODE) \
+		$(if $(LEADER),--leader $(LEADER)) --unit-dir $(UNIT_DIR)
 
 # The fast inner loop: no browser, TURN server, emulated UR controllers, gcc, LeRobot, systemd or
 # Prometheus tools, slow or

@@ -8,11 +8,12 @@ The motor order, the sign and why each stage: docs/architecture.md, "The glove m
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, model_validator
 
+from controllers.bounds import bounded, positive
 from controllers.vectors import XYZ
 
 _FORCE_BOUND_N = 1e6
@@ -27,25 +28,25 @@ class GloveMapParams(BaseModel):
 
     frame: Literal["tool", "base"] = "tool"
     """Axes the motors stand for: the TCP's ("tool", F_tool = Rᵀ·F_base) or the arm base's."""
-    lowpass_s: float = Field(default=0.016, ge=0)
+    lowpass_s: Annotated[float, bounded(0.0, 1.0, "s")] = 0.016
     """Time constant of the first-order low-pass on the force [s] (0.016 s ≈ 10 Hz cutoff,
     the lower end of the reference's 10–30 Hz; 0 disables it)."""
-    deadband_n: float = Field(default=3.0, ge=0)
+    deadband_n: Annotated[float, bounded(0.0, 100.0, "N")] = 3.0
     """Force on each axis below which its motors stay off [N]; subtracted above it."""
-    saturation_n: float = Field(default=15.0, gt=0)
+    saturation_n: Annotated[float, positive(500.0, "N")] = 15.0
     """Force on an axis at and above which its motor is at full drive [N]."""
     curve: Literal["linear", "log"] = "log"
     """Shape from normalised force x ∈ [0, 1] to intensity: x, or log1p(k·x)/log1p(k)."""
-    log_k: float = Field(default=4.0, gt=0)
+    log_k: Annotated[float, positive(100.0)] = 4.0
     """Compression k of the log curve. At k = (saturation − deadband)/deadband, the curve is
     log(F/deadband)/log(saturation/deadband), so the level thresholds form a geometric series
     of forces (3, 5.1, 8.8, 15 N with the defaults): each level is an equal relative step."""
-    levels: int = Field(default=4, ge=1, le=255)
+    levels: Annotated[int, bounded(1, 255)] = 4
     """Number of distinguishable intensities besides off."""
-    d_min: float = Field(default=0.3, ge=0, le=1)
+    d_min: Annotated[float, bounded(0.0, 1.0)] = 0.3
     """Drive of the lowest level, 0 … 1: the ERM's start voltage over the supply (calibrate per
     glove; the reference gives no figure)."""
-    rate_hz: float = Field(default=50.0, gt=0, le=50)
+    rate_hz: Annotated[float, bounded(1.0, 50.0, "Hz")] = 50.0
     """Rate the daemon calls `GloveMap.step` at [Hz]; the mapper itself does not limit it."""
 
     @model_validator(mode="after")

@@ -8,7 +8,11 @@ sends a new width only when it moved by more than `resolution` and `min_interval
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict
+
+from controllers.bounds import bounded, positive
 
 
 class GripperMapParams(BaseModel):
@@ -16,13 +20,13 @@ class GripperMapParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    resolution: float = Field(default=0.02, gt=0, le=1)
+    resolution: Annotated[float, positive(1.0)] = 0.02
     """Smallest width change worth a command (fraction of the stroke)."""
-    min_interval_s: float = Field(default=0.05, ge=0)
+    min_interval_s: Annotated[float, bounded(0.0, 1.0, "s")] = 0.05
     """Least time between two commands [s]."""
-    speed: float = Field(default=0.5, ge=0, le=1)
+    speed: Annotated[float, bounded(0.0, 1.0)] = 0.5
     """Finger speed setting, 0 … 1."""
-    force: float = Field(default=0.3, ge=0, le=1)
+    force: Annotated[float, bounded(0.0, 1.0)] = 0.3
     """Grip force setting, 0 … 1."""
 
 

@@ -2,9 +2,10 @@
 
 Every tick it takes what the controller asks for and returns what may be sent: per-arm pedal,
 soft start with a per-joint refusal table, speed and acceleration limits, joint-limit margins,
-the TCP floor, stale-input watchdogs, non-finite rejection and protective-stop handling. Any
-loss of trust (pedal up, stale or bad input, protective stop) decelerates the arm to rest, and
-motion resumes only after the pedal has been released and pressed again.
+the TCP floor, stale-input watchdogs, non-finite rejection and the arm controller's own safety
+stops. Any loss of trust (pedal up, stale or bad input, a safety stop, a new leader)
+decelerates the arm to rest, and motion resumes only after the pedal has been released and
+pressed again.
 """
 
 from __future__ import annotations
@@ -78,6 +79,26 @@ class GuardParams(BaseModel):
     """An arm state whose controller time has not advanced for this long is stale [s]."""
 
 
+PRESS_AGAIN = "release the pedal, then press it to engage"
+"""The reason while an arm waits for a fresh press."""
+NEW_LEADER = "new leader: release the pedal, then press it"
+"""The reason while an arm waits for a fresh press after what leads it changed."""
+
+
+class SafetyStop(enum.Enum):
+    """A stop by the arm controller's own safety system: every UR safety status but normal and
+    reduced (`drivers.base.SafetyMode`; reduced is normal operation under tighter limits, and
+    the arm keeps moving). The value is the guard's reason, its cause before the colon."""
+
+    PROTECTIVE_STOP = "protective stop: recover, then press the pedal"
+    SAFEGUARD_STOP = "safeguard stop: reset the safeguard, then press the pedal"
+    SYSTEM_EMERGENCY_STOP = "system emergency stop: release and reset it, then press the pedal"
+    ROBOT_EMERGENCY_STOP = "robot emergency stop: release and reset it, then press the pedal"
+    VIOLATION = "safety violation: clear it at the pendant, then press the pedal"
+    FAULT = "safety fault: clear it at the pendant, then press the pedal"
+    RECOVERY = "recovery mode: move the arm within its limits, then press the pedal"
+
+
 class ArmMode(enum.Enum):
     """What the guard lets an arm do."""
 
@@ -90,7 +111,8 @@ class ArmMode(enum.Enum):
     ENGAGED = "engaged"
     """Following the controller within the limits."""
     STOPPED = "stopped"
-    """An input could not be trusted: decelerating to rest, until the pedal is pressed again."""
+    """An input could not be trusted, or the arm's controller stopped it for safety (other
+    than a protective stop): decelerating to rest, until the pedal is pressed again."""
     PROTECTIVE_STOP = "protective_stop"
     """The controller stopped the arm; it resumes after recovery and a new pedal press."""
 
@@ -103,8 +125,9 @@ class GuardInput:
     """Arm joint angles [rad]. Shape (6,)."""
     state_time_s: float
     """The arm controller's timestamp of `q` [s]."""
-    protective_stop: bool
-    """The arm's controller is in a protective stop."""
+    safety_stop: SafetyStop | None
+    """The arm's controller has stopped it for safety, and how; None in normal or reduced
+    safety."""
     q_target: np.ndarray | None
     """The leader's angles in follower joint space [rad], None before any sample. Shape (6,)."""
     leader_age_s: float
@@ -131,9 +154,10 @@ class GuardOutput:
     qd: np.ndarray
     """Joint speeds to send [rad/s]. Shape (6,)."""
     accel_rad_s2: float
-    """Acceleration to send with them; the arm reaches `qd` within one tick at it. The
-    following limit, the stop deceleration, or more when braking for the floor or a joint
-    limit needs it (at most `MAX_ACCEL_RAD_S2`)."""
+    """Acceleration to send with them: the largest joint change to `qd` over one tick, at
+    least the following limit (or the stop's deceleration while stopping) and at most
+    `MAX_ACCEL_RAD_S2`. Above the following limit only for a brake (a hard limit shrank a
+    joint's speed); a brake steeper than the ceiling takes the arm more than a tick."""
     mode: ArmMode
     reason: str
     """Why the arm is not simply following (empty while engaged and unconstrained)."""
@@ -175,6 +199,8 @@ class ArmGuard:
         self.mode = ArmMode.IDLE
         self.protective_stops = 0
         self._armed = False
+        self._held = ""
+        """Why the arm waits for a fresh press beyond the usual ("" for the usual)."""
         self._last_qd = np.zeros(6)
         self._last_state_time = -math.inf
         self._state_seen_at = -math.inf
@@ -191,23 +217,24 @@ class ArmGuard:
         self._last_step_s = now_s
         if inp.state_time_s != self._last_state_time:
             self._last_state_time, self._state_seen_at = inp.state_time_s, now_s
-        if inp.protective_stop:
+        if inp.safety_stop is SafetyStop.PROTECTIVE_STOP:
             if self.mode is not ArmMode.PROTECTIVE_STOP:
                 self.protective_stops += 1
-            reason = "protective stop: recover, then press the pedal"
-            return self._stop(ArmMode.PROTECTIVE_STOP, reason)
+            return self._stop(ArmMode.PROTECTIVE_STOP, inp.safety_stop.value)
         if self.mode is ArmMode.PROTECTIVE_STOP:
             self.mode = ArmMode.IDLE
+        if inp.safety_stop is not None:
+            return self._stop(ArmMode.STOPPED, inp.safety_stop.value)
         fault = self._fault(now_s, inp)
         if fault:
             self._armed = False
             active = self.mode in (ArmMode.ALIGNING, ArmMode.ENGAGED, ArmMode.STOPPED)
             return self._stop(ArmMode.STOPPED if active else self.mode, fault)
         if not inp.pedal:
-            self._armed = True
+            self._armed, self._held = True, ""
             return self._stop(ArmMode.IDLE, "pedal up")
         if not self._armed:
-            return self._stop(self.mode, "release the pedal, then press it to engage")
+            return self._stop(self.mode, self._held or PRESS_AGAIN)
         assert inp.q_target is not None and inp.qd_request is not None
         gap = np.abs(wrap_angle(inp.q_target - inp.q))
         too_far = gap > self.max_gap
@@ -228,6 +255,14 @@ class ArmGuard:
         if inp.speed_cap_rad_s is not None:
             cap = np.minimum(cap, inp.speed_cap_rad_s)
         return self._follow(inp, cap, float(gap.max()))
+
+    def new_leader(self) -> None:
+        """What leads the arm changed (the operator, the way home, a replay): it holds, an
+        engaged or aligning arm decelerating to rest in IDLE, until the pedal has been released
+        and pressed again. Hold-to-run is a fresh press on what the arm will follow."""
+        self._armed, self._held = False, NEW_LEADER
+        if self.mode in (ArmMode.ALIGNING, ArmMode.ENGAGED):
+            self.mode = ArmMode.IDLE
 
     def _fault(self, now_s: float, inp: GuardInput) -> str:
         if not inp.enabled:
@@ -262,12 +297,13 @@ class ArmGuard:
                         p.accel_limit_rad_s2 * self.period_s)  # fmt: skip
         # The hard limits bind what is sent, after the ramp: applied before it, a ramp that
         # lagged a changing request carried the arm through the floor (0.2 m under it, found
-        # by the closed-loop property test). Braking for them may take more than the
-        # following acceleration; the arm is told.
+        # by the closed-loop property test). Each only shrinks joint speeds, so what one
+        # ensured the next keeps, and nothing rises by more than the ramp's step. Braking for
+        # them may take more than the following acceleration; the arm is told.
+        qd = joint_envelope(qd, inp.q, self.lower, self.upper, p.accel_limit_rad_s2)
         tcp, jac = self.chain.tcp_jacobian(inp.q)
         qd = tcp_floor(qd, float(tcp[2]), jac[2], self.floor_z_m, p.floor_decel_m_s2)
-        qd = joint_envelope(qd, inp.q, self.lower, self.upper, p.accel_limit_rad_s2)
-        qd = scale_to_speed(qd, cap)
+        qd = scale_to_speed(qd, cap)  # a cap under the last command (a soft start while moving)
         if not np.isfinite(qd).all():  # defence in depth: the inputs were checked already
             return self._stop(ArmMode.STOPPED, "guard output not finite")
         step = float(np.abs(qd - self._last_qd).max())

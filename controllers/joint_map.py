@@ -6,12 +6,13 @@ q_follower = wrap(sign · q_leader + offset) about the middle of each joint's ra
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from controllers.vectors import Vec6
+from controllers.robot_model import JOINT_ANGLE
+from controllers.vectors import vector
 
 
 def wrap_angle(x: np.ndarray) -> np.ndarray:
@@ -24,9 +25,9 @@ class JointMapParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    offset_rad: Vec6 = [0.0] * 6
+    offset_rad: vector(6, JOINT_ANGLE) = [0.0] * 6
     """Added after the sign [rad]."""
-    sign: Annotated[list[int], Field(min_length=6, max_length=6)] = [1] * 6
+    sign: Annotated[list[Literal[1, -1]], Field(min_length=6, max_length=6)] = [1] * 6
     """+1 or -1 per joint: whether the leader joint turns the follower's way."""
 
 
@@ -34,8 +35,6 @@ class JointMap:
     """Maps leader angles into the follower's joint ranges."""
 
     def __init__(self, params: JointMapParams, q_min: np.ndarray, q_max: np.ndarray) -> None:
-        if any(s not in (-1, 1) for s in params.sign):
-            raise ValueError(f"joint map sign must be +1 or -1 per joint, got {params.sign}")
         self.offset = np.array(params.offset_rad)
         self.sign = np.array(params.sign, dtype=np.float64)
         self.middle = (np.asarray(q_min) + np.asarray(q_max)) / 2.0

@@ -8,14 +8,17 @@ the trigger, 0 (open) … 1 (closed). `calibrate_arm` computes it from `sparkd c
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
+from controllers.bounds import bounded
 from controllers.joint_map import JointMap, JointMapParams, wrap_angle
 
 CALIBRATION_VERSION = 1
+ENCODER_ANGLE = bounded(0.0, 2 * math.pi, "rad")
+"""An encoder's angle, as `counts_to_rad` gives it."""
 
 
 class ArmCalibration(BaseModel):
@@ -25,9 +28,9 @@ class ArmCalibration(BaseModel):
 
     joints: JointMapParams
     """Sign and offset per joint, applied to the encoder angles [rad]."""
-    trigger_open_rad: float
+    trigger_open_rad: Annotated[float, ENCODER_ANGLE]
     """Trigger encoder angle with the trigger released (gripper open) [rad]."""
-    trigger_closed_rad: float
+    trigger_closed_rad: Annotated[float, ENCODER_ANGLE]
     """Trigger encoder angle with the trigger squeezed (gripper closed) [rad]."""
 
 

@@ -1,7 +1,9 @@
 """The motion limits the guard composes; each maps a joint-speed command to a safer one.
 
-All take and return joint speeds [rad/s], shape (6,). They never add speed: each either scales
-the command down or removes the component that points at a limit.
+All take and return joint speeds [rad/s], shape (6,). The hard limits (`scale_to_speed`,
+`joint_envelope`, `tcp_floor`) never add motion: each joint's speed keeps its sign and its
+magnitude only shrinks, so no limit speeds a joint up or turns it around. `rate_limit` is the
+ramp, the only step whose output may be faster than its input's last command.
 """
 
 from __future__ import annotations
@@ -47,22 +49,26 @@ def joint_envelope(
 def tcp_floor(
     qd: np.ndarray, tcp_z_m: float, jz: np.ndarray, floor_z_m: float, decel_m_s2: float
 ) -> np.ndarray:
-    """`qd` with the least joint-space change that keeps the TCP able to stop above the floor.
+    """`qd` slowed so that the TCP can still stop above the floor.
 
     `tcp_z_m` is the TCP's height [m] and `jz` the z row of its Jacobian [m/rad], shape (6,)
     (`DHChain.tcp_jacobian`). The TCP's downward speed is capped at √(2·a·h), h its height above
-    the plane [m]; below the plane it may only rise. The correction is the minimum-norm one
-    along `jz`.
+    the plane [m]. Only the joints that move the TCP down (jz_i·qd_i < 0) slow, all by one
+    factor in [0, 1) that puts the TCP's vertical speed on the cap; the others keep their
+    speed, and no joint speeds up or turns around. Below the plane the cap is zero: the arm
+    may not sink, but it is not lifted either.
     """
     _check_cap("floor deceleration", decel_m_s2)
     if not math.isfinite(floor_z_m):
         raise LimitError(f"floor height must be finite, not {floor_z_m}")
     vz_min = -math.sqrt(2.0 * decel_m_s2 * max(tcp_z_m - floor_z_m, 0.0))
-    vz = jz @ qd
-    norm2 = jz @ jz
-    if vz >= vz_min or norm2 < 1e-12:
+    if jz @ qd >= vz_min:
         return qd
-    return qd + jz * (vz_min - vz) / norm2
+    each = jz * qd
+    down = each < 0.0
+    vz_down, vz_up = float(each[down].sum()), float(each[~down].sum())
+    # vz_up ≥ 0 ≥ vz_min > vz_down + vz_up: the factor is in [0, 1) (up to rounding).
+    return np.where(down, qd * min((vz_min - vz_up) / vz_down, 1.0), qd)
 
 
 def rate_limit(qd: np.ndarray, last: np.ndarray, max_step: float) -> np.ndarray:

@@ -4,11 +4,20 @@ take their geometry from here."""
 
 from __future__ import annotations
 
-from typing import Literal
+import math
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict
 
-from controllers.vectors import Vec2, Vec3, Vec6
+from controllers.bounds import bounded, positive
+from controllers.robot_model import JOINT_ANGLE
+from controllers.vectors import vector
+
+PLACE = bounded(-2.0, 2.0, "m")
+"""A coordinate in the workcell: within 2 m of the world's origin (the simulated floor is
+8 m × 8 m around it)."""
+JOINTS = vector(6, JOINT_ANGLE)
+"""A pose of the arm: its six joint angles [rad]."""
 
 
 class ArmMount(BaseModel):
@@ -17,13 +26,13 @@ class ArmMount(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     name: Literal["left", "right"]
-    base_pos_m: Vec3
+    base_pos_m: vector(3, PLACE)
     """Base origin in the world [m]."""
-    base_yaw_rad: float
+    base_yaw_rad: Annotated[float, bounded(-math.pi, math.pi, "rad")]
     """Rotation of the base about the world z axis [rad]."""
-    start_q_rad: Vec6
+    start_q_rad: JOINTS
     """Joint angles the arm starts at [rad]."""
-    home_q_rad: Vec6 | None = None
+    home_q_rad: JOINTS | None = None
     """Joint angles `home` returns the arm to [rad]; None: `start_q_rad`."""
 
     @property
@@ -36,9 +45,9 @@ class Table(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    top_z_m: float
-    """Height of the table top in the world [m]."""
-    center_xy_m: Vec2
+    top_z_m: Annotated[float, bounded(0.3, 1.5, "m")]
+    """Height of the table top in the world [m], over the floor at z = 0."""
+    center_xy_m: vector(2, PLACE)
     """Centre of the table top [m]."""
-    size_xy_m: Vec2
+    size_xy_m: vector(2, positive(4.0, "m"))
     """Length and width of the table top [m]."""

@@ -4,14 +4,13 @@ solve the simulated tasks (tests, demos)."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from controllers.inverse_kinematics import solve_pose
 from controllers.kinematics import DHChain
-from drivers.scripted_leader import ArmTrajectory
+from drivers.scripted_leader import SCRIPT_END_S, ArmTrajectory
 
 JOINT_SPEED_RAD_S = 0.5
 """The fastest joint's speed between keyframes [rad/s]: well inside the guard's limits."""
@@ -81,7 +80,7 @@ def waypoint_path(
         tcp = goal
     keyframe(np.asarray(start_q, dtype=np.float64), 0.0, 0.0)
     return ArmTrajectory(t_s=times, q_rad=[list(map(float, x)) for x in qs], gripper=grips,
-                         pedal_s=[[0.5, math.inf]])  # fmt: skip
+                         pedal_s=[[0.5, SCRIPT_END_S]])  # fmt: skip
 
 
 def pick_place_waypoints(

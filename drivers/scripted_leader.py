@@ -16,11 +16,22 @@ from typing import Annotated
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from controllers.bounds import bounded
 from controllers.kinematics import DHChain
+from controllers.robot_model import JOINT_ANGLE
+from controllers.vectors import vector
 from drivers.base import LeaderSample
 from sparkd.timing.clock import Clock
 
 Interval = tuple[float, float]
+
+SCRIPT_END_S = 86_400.0
+"""The latest time a trajectory names [s]: a day, longer than any run. A pedal held to the
+end of a run is held until then."""
+SCRIPT_TIME = bounded(0.0, SCRIPT_END_S, "s")
+"""A time of a trajectory, from its start [s]."""
+INTERVALS = list[vector(2, SCRIPT_TIME)]
+"""Intervals [start, end) of a trajectory [s]."""
 
 
 def _inside(t_s: float, intervals: Sequence[Interval]) -> bool:
@@ -110,15 +121,15 @@ class ArmTrajectory(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    t_s: list[float] = Field(min_length=1)
+    t_s: list[Annotated[float, SCRIPT_TIME]] = Field(min_length=1)
     """Keyframe times, increasing [s]."""
-    q_rad: list[Annotated[list[float], Field(min_length=6, max_length=6)]]
+    q_rad: list[vector(6, JOINT_ANGLE)]
     """Leader joint angles at each keyframe [rad]."""
-    gripper: list[float] | None = None
+    gripper: list[Annotated[float, bounded(0.0, 1.0)]] | None = None
     """Trigger position at each keyframe, 0 … 1; released throughout when absent."""
-    pedal_s: list[Annotated[list[float], Field(min_length=2, max_length=2)]] = []
+    pedal_s: INTERVALS = []
     """Intervals [start, end) in which the pedal is pressed [s]."""
-    silent_s: list[Annotated[list[float], Field(min_length=2, max_length=2)]] = []
+    silent_s: INTERVALS = []
     """Intervals in which the leader sends nothing [s]."""
 
     @model_validator(mode="after")
@@ -197,7 +208,7 @@ def push_path(
     the gripper into the table."""
     path = straight_down_path(chain, start_q, drop_m, steps=50)
     times = start_s + np.linspace(0.0, drop_m / speed_m_s, len(path))
-    return ArmTrajectory(t_s=times.tolist(), q_rad=path.tolist(), pedal_s=[[0.5, math.inf]])
+    return ArmTrajectory(t_s=times.tolist(), q_rad=path.tolist(), pedal_s=[[0.5, SCRIPT_END_S]])
 
 
 def push_script(

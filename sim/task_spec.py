@@ -9,7 +9,11 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from controllers.bounds import bounded
 from sim.scene_spec import Container, Prop, Rope, SceneSpec, Square
+
+INDEX = bounded(0, 99)
+"""An index into one of the task's lists; checked against its length too."""
 
 
 class _Spec(BaseModel):
@@ -33,15 +37,15 @@ class Handover(_Spec):
     """Prop `prop` stands on square `square`, and both arms have held it on the way."""
 
     kind: Literal["handover"] = "handover"
-    prop: int = Field(default=0, ge=0)
-    square: int = Field(default=0, ge=0)
+    prop: Annotated[int, INDEX] = 0
+    square: Annotated[int, INDEX] = 0
 
 
 class Untied(_Spec):
     """Rope `rope` is knotted no more (`sim.knot`)."""
 
     kind: Literal["untied"] = "untied"
-    rope: int = Field(default=0, ge=0)
+    rope: Annotated[int, INDEX] = 0
 
 
 Goal = Annotated[OnSquares | InContainer | Handover | Untied, Field(discriminator="kind")]
@@ -57,7 +61,7 @@ class TaskSpec(_Spec):
     ropes: list[Rope] = []
     squares: list[Square] = []
     containers: list[Container] = Field(default=[], max_length=1)
-    start_jitter_m: float = Field(default=0.01, ge=0, le=0.05)
+    start_jitter_m: Annotated[float, bounded(0.0, 0.05, "m")] = 0.01
     """Each prop and rope starts up to this far from its place, in x and in y, drawn from the
     seed [m]."""
     goal: Goal
@@ -66,9 +70,15 @@ class TaskSpec(_Spec):
     def _consistent(self) -> TaskSpec:
         if not self.props and not self.ropes:
             raise ValueError(f"task {self.name}: props or ropes: a task needs something to move")
-        if isinstance(self.goal, Untied) and self.goal.rope >= len(self.ropes):
-            raise ValueError(f"task {self.name}: goal.rope = {self.goal.rope}, but the task "
-                             f"has {len(self.ropes)} rope(s)")  # fmt: skip
+        indices = {Untied: [("rope", self.ropes)],
+                   Handover: [("prop", self.props), ("square", self.squares)]}  # fmt: skip
+        for field, items in indices.get(type(self.goal), []):
+            index = getattr(self.goal, field)
+            if index >= len(items):
+                raise ValueError(
+                    f"task {self.name}: goal.{field} = {index}, but the task has "
+                    f"{len(items)} {field}(s): allowed [0, {len(items) - 1}]"
+                )
         return self
 
 

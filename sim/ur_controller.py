@@ -47,8 +47,9 @@ class ArmController:
         self.script = ControlScript(self.state, arm)
         self.refuse = False
         """Fault: never start an uploaded program."""
-        self.estop = False
-        """Fault: the pendant's emergency stop is pressed."""
+        self.safety: SafetyMode | None = None
+        """Fault: the safety status the controller is held in (an emergency or safeguard stop,
+        a violation, a fault), over the arm's own; None: the arm's own."""
         self.rtde = RtdeServer(self.state, host)
         self.dashboard = DashboardServer(self.script, host, self.now, arm.release_protective_stop)
         self.script_port = ScriptPort(self.script, host, self.startable)
@@ -85,7 +86,7 @@ class ArmController:
         s, v = self.arm.state(), self.state.values
         if s.safety_mode != v["safety_mode"] and s.safety_mode == 3:
             self.script.protective_stop(cycle_s)
-        safety = SafetyMode.ROBOT_EMERGENCY_STOP if self.estop else int(s.safety_mode)
+        safety = int(s.safety_mode if self.safety is None else self.safety)
         running = v["runtime_state"] == PLAYING
         powered = v["robot_mode"] >= POWER_ON  # type: ignore[operator]
         v.update(
@@ -121,14 +122,8 @@ class ArmController:
             if not argument:
                 raise ValueError("play needs a program's name")
             self.script.play(self.now(), argument)
-        elif command == "estop":
-            self.estop = argument == "on"
-            if self.estop:
-                self.script.stop(self.now(), "emergency stop")
-            # The dashboard answers at once; the next cycle mirrors the same.
-            self.state.values["safety_mode"] = (
-                SafetyMode.ROBOT_EMERGENCY_STOP if self.estop else int(self.arm.state().safety_mode)
-            )
+        elif command == "safety":
+            self._hold_safety(argument)
         elif command == "latency":
             self.state.latency_s = float(argument) / 1000.0
         elif command == "stats":
@@ -138,6 +133,22 @@ class ArmController:
         else:
             raise ValueError(f"unknown request {command!r}")
         return {}
+
+    def _hold_safety(self, name: str) -> None:
+        """The `safety NAME` request: hold the controller in UR's safety status NAME, as the
+        pendant's emergency stop, a safeguard input or the safety system would; a stop ends the
+        program, as on a real controller, and it stays ended when the status clears. NORMAL
+        gives the arm back its own status (a protective stop is `pstop`'s)."""
+        names = [m.name for m in SafetyMode if m is not SafetyMode.PROTECTIVE_STOP]
+        if name not in names:
+            raise ValueError(f"safety {name!r}: not one of {', '.join(names)}")
+        held = SafetyMode[name]
+        self.safety = None if held is SafetyMode.NORMAL else held
+        if held not in (SafetyMode.NORMAL, SafetyMode.REDUCED):
+            self.script.stop(self.now(), name.lower().replace("_", " "))
+        # The dashboard answers at once; the next cycle mirrors the same.
+        own = self.arm.state().safety_mode
+        self.state.values["safety_mode"] = int(own if self.safety is None else self.safety)
 
     def stats(self) -> dict[str, object]:
         """The controller's ground truth for tests."""

@@ -103,9 +103,7 @@ def test_a_bad_setup_is_one_clear_error_not_a_traceback(tmp_path: Path) -> None:
         done = sparkd(*args)
         assert done.returncode == 2
         assert "Traceback" not in done.stderr
-        assert (
-            f"sparkd: error: {bad}: scene.timestep_s: Input should be greater than 0" in done.stderr
-        )
+        assert f"sparkd: error: {bad}: scene.timestep_s: must be a finite number in" in done.stderr
         assert "(got -1)" in done.stderr
 
 
@@ -176,3 +174,20 @@ def test_options_without_a_command_run_the_daemon(tmp_path: Path) -> None:
     done = sparkd("--clock", "sim", "--duration", "1", "--report", str(report))
     assert done.returncode == 0, done.stderr
     assert json.loads(report.read_text())["mode"] == "local"
+
+
+def test_real_arms_follow_no_default_and_no_script_unless_the_run_is_declared_unattended() -> None:
+    """`--backend ur` is refused before anything starts without a person's leader: one line that
+    names the choices (the emulated arms' side, and a run declared unattended that moves them:
+    tests/test_ur_daemon.py)."""
+    for args, said in [
+        (("--mode", "local", "--backend", "ur"),
+         "--backend ur has no default leader: give a person's leader (--leader serial[:PORTS]) "
+         "or declare the run unattended (--leader scripted:NAME --unattended)"),
+        (("--backend", "ur", "--leader", "scripted:push"),
+         "--leader scripted:push on --backend ur moves real arms with no person's pedal: give a "
+         "person's leader (--leader serial[:PORTS]) or declare the run unattended (--unattended)"),
+    ]:  # fmt: skip
+        done = sparkd("run", *args, "--duration", "30")
+        assert done.returncode == 2 and done.stdout == "", (args, done.stderr)
+        assert done.stderr.splitlines() == [f"sparkd: error: {said}"], args

@@ -39,9 +39,14 @@ def test_a_bad_value_names_file_field_and_value(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("override", "named"),
-    [("force_max_n = 3.0", "force_max_n (3.0 N) must exceed force_min_n"),
-     ('force_source = "elbow"', "force_source: Input should be 'ft' or 'joint_torque'"),
-     ("compliance_m_per_n = -1.0", "compliance_m_per_n: Value error, must be a finite number")],
+    [("force_max_n = 3.0",
+      "force: overrides of preset 'sparkd': force force_max_n (3.0 N) must exceed "
+      "force_min_n (5.0 N)"),
+     ('force_source = "elbow"',
+      "force.overrides.force_source: Input should be 'ft' or 'joint_torque' (got 'elbow')"),
+     ("compliance_m_per_n = -1.0",
+      "force.overrides.compliance_m_per_n: must be a finite number in [0, 0.05] m/N (got -1.0)"),
+     ("stiffness = 1.0", "force.overrides.stiffness: Extra inputs are not permitted (got 1.0)")],
 )  # fmt: skip
 def test_a_bad_force_override_is_refused_when_the_setup_loads(
     tmp_path: Path, override: str, named: str
@@ -53,8 +58,7 @@ def test_a_bad_force_override_is_refused_when_the_setup_loads(
     (d / "sim.toml").write_text(text)
     with pytest.raises(ConfigError) as e:
         load_setup(d / "sim.toml")
-    assert str(e.value).startswith(f"{d / 'sim.toml'}: force: overrides of preset 'sparkd': ")
-    assert named in str(e.value)
+    assert str(e.value) == f"{d / 'sim.toml'}: {named}"
 
 
 def test_an_unknown_or_missing_field_is_named(tmp_path: Path) -> None:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from controllers.guard import ArmMode
-from drivers.base import SafetyMode
+from drivers.base import Arm, ArmState, SafetyMode
 from drivers.scripted_leader import ScriptedLeader
 from sparkd.control.daemon import Daemon, ServiceFailed
 from sparkd.control.report import report
@@ -26,6 +26,7 @@ from sparkd.timing.clock import RealClock, SimClock
 from sparkd.wiring.leaders import make_leaders
 from sparkd.wiring.robot import build_sim
 from tests.support.gloves import RecordingGlove
+from tests.support.leaders import FootLeader
 from tests.support.recorder import Recorder
 from tests.support.ur import until
 
@@ -169,7 +170,7 @@ async def test_a_trajectory_file_leads_its_arm_and_leaves_the_other_idle(
         "t_s = [0.0, 1.0, 3.0]\n"
         f"q_rad = [{start.tolist()}, {start.tolist()}, {end.tolist()}]\n"
         "gripper = [0.0, 0.0, 1.0]\n"
-        "pedal_s = [[0.2, inf]]\n"
+        "pedal_s = [[0.2, 86400.0]]\n"
     )
     daemon, _clock, rec = sim_daemon(setup, f"scripted:{path}")
     await daemon.run(4.0)
@@ -322,4 +323,94 @@ async def test_the_wrist_sensor_is_zeroed_when_an_arm_engages(setup: Setup) -> N
     assert ArmMode.ALIGNING in rec.modes("left")
     assert abs(left.snapshot.wrench[2]) < 2.0  # the same 20 N, zeroed on engage
     daemon.enabled = False
+    await daemon.shutdown()
+
+
+class ReportedStatus:
+    """A simulated arm whose controller reports the safety status the test sets (the
+    simulated arm itself knows only normal and the protective stop)."""
+
+    def __init__(self, arm: Arm) -> None:
+        self.arm, self.status = arm, SafetyMode.NORMAL
+
+    def state(self) -> ArmState:
+        return replace(self.arm.state(), safety_mode=self.status)
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self.arm, name)
+
+
+SAFETY_STOPS = {
+    SafetyMode.PROTECTIVE_STOP: (ArmMode.PROTECTIVE_STOP, "protective stop"),
+    SafetyMode.RECOVERY: (ArmMode.STOPPED, "recovery mode"),
+    SafetyMode.SAFEGUARD_STOP: (ArmMode.STOPPED, "safeguard stop"),
+    SafetyMode.SYSTEM_EMERGENCY_STOP: (ArmMode.STOPPED, "system emergency stop"),
+    SafetyMode.ROBOT_EMERGENCY_STOP: (ArmMode.STOPPED, "robot emergency stop"),
+    SafetyMode.VIOLATION: (ArmMode.STOPPED, "safety violation"),
+    SafetyMode.FAULT: (ArmMode.STOPPED, "safety fault"),
+}
+"""UR's safety statuses but normal and reduced, and what the arm then shows: mode and cause."""
+
+
+def _moving_left(setup: Setup) -> tuple[Daemon, SimClock, FootLeader, ReportedStatus]:
+    """The bench with the left arm's leader 0.6 rad from it (a soft start of 2 s) and the
+    arm's safety status the test's to set."""
+    clock = SimClock()
+    away = np.array([0.6, 0.0, 0.0, 0.0, 0.0, 0.0])  # 2 s of soft start
+    feet = {m.name: FootLeader(np.array(m.start_q_rad) + away, clock) for m in setup.scene.arms}
+    daemon = build_sim(setup, clock, feet)  # type: ignore[arg-type]
+    left = daemon.controls["left"]
+    reported = ReportedStatus(left.arm)
+    left.arm = reported  # type: ignore[assignment]
+    return daemon, clock, feet["left"], reported
+
+
+@pytest.mark.parametrize("status", list(SAFETY_STOPS), ids=lambda status: status.name)
+async def test_every_safety_status_but_normal_stops_the_arm_and_says_which(
+    setup: Setup, status: SafetyMode
+) -> None:
+    daemon, clock, foot, reported = _moving_left(setup)
+    left, line = daemon.controls["left"], StatusLine(daemon, [])
+    daemon.start()
+    await clock.run_until(0.1)
+    foot.pedal = True
+    await clock.run_until(0.6)
+    assert left.snapshot.mode is ArmMode.ALIGNING and arm_speed(daemon, "left") > 0.2
+    reported.status = status
+    await clock.run_until(1.0)
+    mode, cause = SAFETY_STOPS[status]
+    assert left.snapshot.mode is mode and left.snapshot.reason.startswith(cause + ": ")
+    assert left.snapshot.qd_sent_rad_s is not None and not left.snapshot.qd_sent_rad_s.any()
+    assert arm_speed(daemon, "left") < 0.01
+    assert f"left {mode.value} ({cause}: " in line.text(clock.now())
+    held = left.arm.state().q
+    foot.pedal = False  # released and pressed during the stop: nothing
+    await clock.run_until(1.1)
+    foot.pedal = True
+    await clock.run_until(1.5)
+    reported.status = SafetyMode.NORMAL  # cleared, the pedal held: still nothing
+    await clock.run_until(2.0)
+    assert np.abs(left.arm.state().q - held).max() < 1e-4
+    foot.pedal = False
+    await clock.run_until(2.1)
+    foot.pedal = True  # a fresh press once it is normal: the soft start goes on
+    await clock.run_until(2.6)
+    assert left.snapshot.mode is ArmMode.ALIGNING
+    assert np.abs(left.arm.state().q - held).max() > 0.05
+    figures = report(daemon, "local", "sim", "sim", clock.now())["arms"]["left"]
+    assert figures["stops"] == {cause: 1}
+    assert figures["estops"] == (1 if status is SafetyMode.PROTECTIVE_STOP else 0)
+    await daemon.shutdown()
+
+
+async def test_reduced_safety_keeps_the_arm_moving(setup: Setup) -> None:
+    daemon, clock, foot, reported = _moving_left(setup)
+    left = daemon.controls["left"]
+    daemon.start()
+    await clock.run_until(0.1)
+    foot.pedal = True
+    await clock.run_until(0.6)
+    reported.status = SafetyMode.REDUCED  # normal operation under the controller's limits
+    await clock.run_until(3.0)
+    assert left.snapshot.engaged and not left.telemetry.stops
     await daemon.shutdown()

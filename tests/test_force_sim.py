@@ -199,7 +199,7 @@ def test_the_estimated_tcp_force_matches_mujoco_s_contact_force(setup: Setup, se
     """Pressed onto the table from three start poses, the force estimated from the residual
     joint torques (F = −(J·Jᵀ + λ²)⁻¹·J·τ) and the F/T sensor's are within 10 % of what the
     contacts put on the arm, pressing on at 5 mm/s (quasi-static)."""
-    limits = ProtectiveStopLimits(tool_force_n=1000.0)
+    limits = ProtectiveStopLimits(tool_force_n=500.0)
     start = start_pose(setup, np.random.default_rng(seed))
     mounts = [setup.scene.arms[0].model_copy(update={"start_q_rad": start.tolist()})]
     scene = setup.scene.model_copy(update={"arms": mounts, "protective_stop": limits})

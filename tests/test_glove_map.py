@@ -243,9 +243,9 @@ vec6 = st.lists(finite, min_size=6, max_size=6).map(np.array)
 params = st.builds(
     GloveMapParams,
     frame=st.sampled_from(["tool", "base"]),
-    lowpass_s=st.sampled_from([0.0, 1e-9, 0.016, 10.0]),
+    lowpass_s=st.sampled_from([0.0, 1e-9, 0.016, 1.0]),
     curve=st.sampled_from(["linear", "log"]),
-    log_k=st.sampled_from([1e-6, 4.0, 1e6]),
+    log_k=st.sampled_from([1e-6, 4.0, 100.0]),
     levels=st.integers(1, 255),
     d_min=st.floats(0.0, 1.0),
 )

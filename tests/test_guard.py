@@ -12,7 +12,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from controllers.guard import ArmGuard, ArmMode, GuardInput, GuardParams
+from controllers.guard import ArmGuard, ArmMode, GuardInput, GuardParams, SafetyStop
 from controllers.kinematics import DHChain
 from sparkd.cli import main as cli
 from sparkd.setup.config import Setup
@@ -34,7 +34,7 @@ def inp(q=HOME, target=None, qd=None, pedal=True, age=0.0, t=0.0, **kw) -> Guard
     return GuardInput(
         q=np.asarray(q, float),
         state_time_s=t,
-        protective_stop=kw.get("pstop", False),
+        safety_stop=kw.get("safety"),
         q_target=None if target is False else np.asarray(target, float),
         leader_age_s=age,
         leader_ok=kw.get("ok", True),
@@ -66,7 +66,7 @@ tick = st.fixed_dictionaries(
         "qd": wild_vec,
         "pedal": st.booleans(),
         "age": st.one_of(st.floats(0.0, 0.2), st.sampled_from([math.nan, math.inf])),
-        "pstop": st.booleans(),
+        "safety": st.one_of(st.none(), st.none(), st.sampled_from(SafetyStop)),
         "ok": st.booleans(),
         "frozen": st.booleans(),
     }
@@ -74,17 +74,22 @@ tick = st.fixed_dictionaries(
 
 
 def assert_within_the_limits(params: GuardParams, out, last: np.ndarray) -> None:
-    """One output against the last: finite, under the speed limit, and its change bounded by
-    the acceleration sent with it — following, at least `accel_limit` (more only when braking
-    for the floor or a joint limit, at most 40); slowing (a stop, or easing off a late
-    leader), at most `stop_decel`, never speeding any joint up."""
+    """One output against the last: finite, under the speed limit, no joint faster than the
+    last by more than `accel_limit`·period, and its change bounded by the acceleration sent
+    with it — following, at least `accel_limit` (more only when braking for the floor or a
+    joint limit, at most 40; a brake steeper than 40 is sent at 40); slowing (a stop, or
+    easing off a late leader), at most `stop_decel`, never speeding any joint up."""
     assert np.all(np.isfinite(out.qd))
     assert np.all(np.abs(out.qd) <= np.array(params.speed_limit_rad_s) + 1e-9)
+    assert np.all(np.abs(out.qd) - np.abs(last) <= params.accel_limit_rad_s2 * PERIOD + 1e-9)
     step = np.abs(out.qd - last).max()
     if out.reason == "":  # following
         assert out.mode in FOLLOWING
         assert params.accel_limit_rad_s2 <= out.accel_rad_s2 <= 40.0
-        assert step <= out.accel_rad_s2 * PERIOD + 1e-9
+        steep = np.abs(out.qd - last) > out.accel_rad_s2 * PERIOD + 1e-9
+        if steep.any():  # only a brake, only at the ceiling
+            assert out.accel_rad_s2 == 40.0
+            assert np.all(np.abs(out.qd[steep]) < np.abs(last[steep]))
     else:
         assert 0 < out.accel_rad_s2 <= params.stop_decel_rad_s2
         assert step <= out.accel_rad_s2 * PERIOD + 1e-9
@@ -113,7 +118,7 @@ def test_speed_and_acceleration_limits_hold_for_any_input(setup: Setup, ticks) -
                 tk["pedal"],
                 tk["age"],
                 t=state_t,
-                pstop=tk["pstop"],
+                safety=tk["safety"],
                 ok=tk["ok"],
             ),
         )
@@ -140,7 +145,7 @@ def test_a_followed_arm_never_leaves_its_joint_envelope_nor_goes_under_the_floor
 ) -> None:
     """Closed loop: the arm integrates whatever the guard sends. From any pose inside the
     margins and above the floor, no request drives a joint past its position limit or the
-    TCP under the floor plane."""
+    TCP under the floor plane, and the brakes that keep it so never speed a joint up."""
     chain = DHChain(setup.robot)
     floor = -0.05
     q = HOME + np.array(start) * np.array([1.0, 0.3, 0.3, 1.0, 1.0, 1.0])
@@ -149,10 +154,13 @@ def test_a_followed_arm_never_leaves_its_joint_envelope_nor_goes_under_the_floor
     t = engage(guard, q)
     lower = setup.robot.column("q_min_rad")
     upper = setup.robot.column("q_max_rad")
+    last = np.zeros(6)
     for request in requests:
         for _ in range(hold_ticks):
             t += PERIOD
             out = guard.step(t, inp(q, q, qd=request, t=t))
+            assert_within_the_limits(setup.guard, out, last)  # braking included
+            last = out.qd
             q = q + out.qd * PERIOD
             assert np.all(q >= lower) and np.all(q <= upper)
             assert chain.tcp_position(q)[2] >= floor - FLOOR_SLACK_M
@@ -165,7 +173,7 @@ STOPS = {
     "nan leader": {"target": [math.nan] * 6},
     "nan command": {"qd": [0.0, math.nan, 0.0, 0.0, 0.0, 0.0]},
     "encoder error": {"ok": False},
-    "protective stop": {"pstop": True},
+    **{stop.value.partition(":")[0]: {"safety": stop} for stop in SafetyStop},
     "disabled": {"enabled": False},
 }
 
@@ -289,7 +297,8 @@ def test_protective_stop_is_counted_once_and_needs_a_new_pedal_press(setup: Setu
     t = engage(guard)
     for _ in range(5):
         t += PERIOD
-        assert guard.step(t, inp(t=t, pstop=True)).mode is ArmMode.PROTECTIVE_STOP
+        out = guard.step(t, inp(t=t, safety=SafetyStop.PROTECTIVE_STOP))
+        assert out.mode is ArmMode.PROTECTIVE_STOP
     assert guard.protective_stops == 1
     t += PERIOD
     out = guard.step(t, inp(t=t))  # recovered, pedal still held
@@ -406,3 +415,69 @@ def test_a_late_leader_costs_speed_then_a_stop(setup: Setup) -> None:
     t += PERIOD
     out = guard.step(t, inp(HOME, qd=[0.0] * 5 + [1.0], age=timeout + 0.001, t=t))
     assert out.mode is ArmMode.STOPPED and "leader stale" in out.reason
+
+
+SAFETY_CAUSES = {
+    SafetyStop.SAFEGUARD_STOP: "safeguard stop",
+    SafetyStop.SYSTEM_EMERGENCY_STOP: "system emergency stop",
+    SafetyStop.ROBOT_EMERGENCY_STOP: "robot emergency stop",
+    SafetyStop.VIOLATION: "safety violation",
+    SafetyStop.FAULT: "safety fault",
+    SafetyStop.RECOVERY: "recovery mode",
+}
+"""Each safety stop of the arm's controller but the protective one, and the cause it shows."""
+
+
+@pytest.mark.parametrize(("stop", "cause"), SAFETY_CAUSES.items(), ids=SAFETY_CAUSES.values())
+def test_a_safety_stop_stops_the_arm_until_it_clears_and_the_pedal_is_pressed_anew(
+    setup: Setup, stop: SafetyStop, cause: str
+) -> None:
+    guard = make_guard(setup, joint_margin_rad=0.0, tcp_floor_below_table_m=10.0)
+    t = engage(guard)
+    request = [0.0] * 5 + [1.0]
+    for _ in range(400):  # up to speed
+        t += PERIOD
+        out = guard.step(t, inp(qd=request, t=t))
+    assert out.qd[5] == pytest.approx(1.0)
+    # 1 rad/s at the stop deceleration: at rest within 50 ticks.
+    for _ in range(60):
+        t += PERIOD
+        out = guard.step(t, inp(qd=request, t=t, safety=stop))
+        assert out.mode is ArmMode.STOPPED and out.reason.startswith(cause + ": ")
+    assert not out.qd.any()
+    # Released and pressed during the stop, then cleared with the pedal held: still nothing.
+    for pedal, safety in ((False, stop), (True, stop), (True, None), (True, None)):
+        t += PERIOD
+        out = guard.step(t, inp(qd=request, pedal=pedal, t=t, safety=safety))
+        assert out.mode is ArmMode.STOPPED and not out.qd.any()
+    assert guard.protective_stops == 0  # counted only for the protective stop
+    t += PERIOD
+    assert guard.step(t, inp(qd=request, pedal=False, t=t)).mode is ArmMode.IDLE
+    t += PERIOD
+    out = guard.step(t, inp(qd=request, t=t))
+    assert out.mode is ArmMode.ENGAGED and out.qd[5] > 0.0
+
+
+def test_a_new_leader_holds_the_arm_until_the_pedal_is_released_and_pressed(
+    setup: Setup,
+) -> None:
+    guard = make_guard(setup, joint_margin_rad=0.0, tcp_floor_below_table_m=10.0)
+    t = engage(guard)
+    request = [0.0] * 5 + [1.0]
+    for _ in range(400):
+        t += PERIOD
+        out = guard.step(t, inp(qd=request, t=t))
+    guard.new_leader()
+    assert guard.mode is ArmMode.IDLE  # at once: a stand-in leader asks before the next tick
+    speed = out.qd[5]
+    for _ in range(200):  # the pedal held all along
+        t += PERIOD
+        out = guard.step(t, inp(qd=request, t=t))
+        assert out.mode is ArmMode.IDLE and out.reason.startswith("new leader: ")
+        assert out.qd[5] <= speed and speed - out.qd[5] <= 10.0 * PERIOD + 1e-12
+        speed = out.qd[5]
+    assert speed == 0.0
+    t += PERIOD
+    assert guard.step(t, inp(qd=request, pedal=False, t=t)).reason == "pedal up"
+    t += PERIOD
+    assert guard.step(t, inp(qd=request, t=t)).mode is ArmMode.ENGAGED

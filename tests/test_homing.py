@@ -10,6 +10,7 @@ from drivers.base import SafetyMode
 from sparkd.setup.config import Setup
 from sparkd.timing.clock import SimClock
 from sparkd.wiring.robot import build_sim
+from tests.support.held_pedal import following_under_a_held_pedal, held_after_a_new_leader
 from tests.support.leaders import FootLeader
 from tests.support.recorder import Recorder
 
@@ -74,4 +75,22 @@ async def test_an_arm_in_a_protective_stop_does_not_home(setup: Setup) -> None:
     assert daemon.home() == ["right"]
     await clock.run_until(0.2)
     assert not daemon.controls["left"].snapshot.homing
+    await daemon.shutdown()
+
+
+async def test_home_asked_under_a_held_pedal_waits_for_a_release_and_a_press(setup: Setup) -> None:
+    """A local `home` during a remote operator's hold: the arm stops where it is, and goes
+    home only once that pedal has been released and pressed again."""
+    home = {m.name: np.array(m.home_q) for m in setup.scene.arms}
+    bench = await following_under_a_held_pedal(setup, home, AWAY)
+    clock, daemon, left, foot = bench.clock, bench.daemon, bench.left, bench.foot
+    assert daemon.home() == ["left", "right"]
+    held = await held_after_a_new_leader(bench, setup.guard.stop_decel_rad_s2)
+    assert left.snapshot.homing and left.snapshot.mode is ArmMode.IDLE
+    foot.pedal = False
+    await clock.run_until(5.1)
+    assert np.abs(left.arm.state().q - held).max() < 1e-4
+    foot.pedal = True  # a fresh press: the way home
+    await clock.run_until(8.0)
+    assert np.abs(left.arm.state().q - home["left"]).max() < 0.01
     await daemon.shutdown()

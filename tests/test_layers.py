@@ -71,6 +71,7 @@ def test_the_ur_backend_with_the_mirror_follower_loads_neither_mujoco_nor_torch(
         (tmp_path / toml.name).write_text(text.replace('"127.0.0.3"', f'"{hosts[1]}"'))
     with ur_controllers(*hosts):
         got = loaded("run", "--backend", "ur", "--follower", "mirror", "--duration", "1",
+                     "--leader", "scripted:demo", "--unattended",
                      "--config", str(tmp_path / "sim.toml"))  # fmt: skip
     assert got == {"code": 0, "torch": False, "mujoco": False}
 

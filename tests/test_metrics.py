@@ -1,9 +1,12 @@
-"""The Prometheus endpoint: its text as Prometheus' own checker reads it, and its counters
-moving with a scripted protective stop on the simulated bench."""
+"""The Prometheus endpoint: its text as Prometheus' own checker reads it, its counters
+moving with a scripted protective stop on the simulated bench, and who may reach it: requests
+under its own names only, and off loopback only where the setup says so."""
 
 from __future__ import annotations
 
 import asyncio
+import http.client
+import logging
 import math
 import signal
 import socket
@@ -17,6 +20,7 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from drivers.camera.test_pattern import TestPatternCamera
+from sparkd.cli.main import main
 from sparkd.service import metrics
 from sparkd.service.metrics import DaemonMetrics
 from sparkd.service.metrics_endpoint import MetricsEndpoint
@@ -169,6 +173,65 @@ async def test_sparkd_run_serves_the_remote_link_camera_and_recording_metrics(
         stderr = (await asyncio.wait_for(proc.stderr.read(), 60.0)).decode()
         await proc.wait()
     assert proc.returncode == 0, stderr
+
+
+def get_status(port: int, host: str) -> int:
+    """The status of `GET /metrics` on 127.0.0.1:`port` sent with the `Host` header `host`."""
+    connection = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+    try:
+        connection.putrequest("GET", "/metrics", skip_host=True)
+        connection.putheader("Host", host)
+        connection.endheaders()
+        return connection.getresponse().status
+    finally:
+        connection.close()
+
+
+async def statuses(params: MetricsParams, setup: Setup, hosts: list[str]) -> dict[str, int]:
+    """The endpoint of `params` started; each `Host` (`{port}` in it the bound port) with the
+    status a scrape sent with it gets."""
+    clock = RealClock()
+    daemon = build_sim(setup, clock, make_leaders("scripted:demo", setup, clock)[0])
+    endpoint = MetricsEndpoint(DaemonMetrics(daemon), params)
+    await endpoint.start()
+    try:
+        named = [host.format(port=endpoint.port) for host in hosts]
+        return {host: await asyncio.to_thread(get_status, endpoint.port, host) for host in named}
+    finally:
+        endpoint.close()
+
+
+async def test_a_scrape_under_a_name_not_the_endpoints_is_refused(setup: Setup) -> None:
+    """A page on a rebound DNS name sends its own name: refused, as the signalling does."""
+    params = MetricsParams(port=0, allowed_hosts=["robot-pc"])
+    hosts = ["127.0.0.1:{port}", "localhost:{port}", "[::1]:{port}", "Robot-PC:{port}",
+             "rebound.example:{port}", "robot-pc", "127.0.0.1:1", ""]  # fmt: skip
+    got = await statuses(params, setup, hosts)
+    assert list(got.values()) == [200, 200, 200, 200, 403, 403, 403, 403], got
+
+
+async def test_a_bind_off_loopback_needs_allow_remote_and_is_warned(
+    setup: Setup, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    caplog: pytest.LogCaptureFixture,
+) -> None:  # fmt: skip
+    config = copy_configs(tmp_path, '[service.metrics]\nenabled = true\nhost = "0.0.0.0"\n')
+    assert main(["check", str(config)]) == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert f"{config}: service.metrics: host '0.0.0.0' is not loopback" in line
+    assert "set allow_remote = true" in line
+    with pytest.raises(ValueError, match=r"host '192\.0\.2\.10' is not loopback"):
+        MetricsParams(host="192.0.2.10")
+    with pytest.raises(ValueError, match="needs allowed_hosts"):
+        MetricsParams(host="0.0.0.0", allow_remote=True)
+    params = MetricsParams(host="0.0.0.0", port=0, allow_remote=True, allowed_hosts=["robot-pc"])
+    with caplog.at_level(logging.WARNING, "sparkd.service.metrics_endpoint"):
+        got = await statuses(params, setup, ["robot-pc:{port}", "127.0.0.1:{port}"])
+    assert list(got.values()) == [200, 403], got  # every address: only the names it was given
+    port = int(next(iter(got)).rsplit(":", 1)[1])
+    assert [r.getMessage() for r in caplog.records] == [
+        f"service.metrics: serving 0.0.0.0:{port} beyond this machine (allow_remote): anyone "
+        "who reaches it reads the daemon's figures"
+    ]
 
 
 async def test_the_round_trip_is_the_operator_links_from_its_rtcp_reports(setup: Setup) -> None:

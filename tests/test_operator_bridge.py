@@ -6,15 +6,28 @@ import asyncio
 import contextlib
 import os
 import pty
+import signal
+import sys
 import termios
+from pathlib import Path
+
+import aiohttp
+import pytest
 
 from controllers.guard import ArmMode
 from drivers.base import LeaderArm, LeaderSample
+from drivers.remote.leader import RemoteLeaders
 from sim.udp_relay import Direction
 from sparkd.remote.operator_bridge import LinkState, OperatorBridge
 from sparkd.remote.operator_keys import OperatorKeys
+from sparkd.remote.peer_session import Role
+from sparkd.remote.signalling import Signalling, ViewerConfig
 from sparkd.setup.config import Setup
+from sparkd.setup.modes import Mode
+from sparkd.setup.remote_params import RemoteParams
+from sparkd.timing.clock import RealClock
 from sparkd.wiring.leaders import make_leaders
+from sparkd.wiring.remote import remote_side
 from tests.support.gloves import RecordingGlove
 from tests.support.recorder import Recorder
 from tests.support.remote import relayed, remote_daemon, token
@@ -177,3 +190,70 @@ async def test_the_operators_keys_on_a_terminal_run_a_trial_on_the_robot(setup: 
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
+
+
+@pytest.mark.parametrize(
+    ("backend", "flags", "drives"),
+    [("ur", (), False), (None, (), False), ("sim", (), True), ("ur", ("--unattended",), True)],
+)
+async def test_sparkd_operator_drives_a_real_robot_with_a_script_only_when_told_unattended(
+    setup: Setup, tmp_path: Path, backend: str | None, flags: tuple[str, ...], drives: bool
+) -> None:
+    """`sparkd operator --leader scripted:demo` asks the robot what it drives before it offers:
+    toward real arms ("ur", or a robot that does not say) it refuses in one line unless the
+    run is declared unattended; toward a simulated robot it drives."""
+    leaders = RemoteLeaders(RealClock())
+    viewer = None if backend is None else ViewerConfig.of(setup, backend)  # type: ignore[arg-type]
+    signalling = Signalling(RemoteParams(port=0), leaders.clock, leaders, viewer=viewer)
+    await signalling.start()
+    token_file = tmp_path / "operator.token"
+    token_file.write_text(signalling.tokens[Role.OPERATOR])
+    token_file.chmod(0o600)
+    # Refused, the operator has no token: any offer it made would show as a refusal (401).
+    token = ["--token-file", str(token_file)] if drives else []
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "sparkd.cli", "operator", "--robot", signalling.url,
+        "--leader", "scripted:demo", *token, *flags,
+        stdin=asyncio.subprocess.DEVNULL, stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+    )  # fmt: skip
+    try:
+        if drives:
+            await until(lambda: leaders.received > 0 or proc.returncode is not None, 60.0,
+                        "the demo's samples arrive")  # fmt: skip
+            proc.send_signal(signal.SIGTERM)
+        out, err = await asyncio.wait_for(proc.communicate(), 60.0)
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        await signalling.close()
+    if drives:
+        assert proc.returncode == 0 and leaders.received > 0, err.decode()
+        return
+    said = "backend ur" if backend else "backend not said"
+    assert proc.returncode == 2 and out == b"" and not signalling.refused, err.decode()
+    assert err.decode().splitlines() == [
+        f"sparkd: error: --leader scripted:demo toward {signalling.url} ({said}) moves real arms "
+        "with no person's pedal: give a person's leader (--leader serial[:PORTS]) or declare the "
+        "run unattended (--unattended)"
+    ]
+    assert leaders.received == 0
+
+
+async def test_the_robot_serves_its_backend_as_sparkd_run_wires_it(setup: Setup) -> None:
+    """What the bridge reads: `sparkd run --backend B`'s remote side says B, and only the
+    simulated bench offers the virtual leader's arms."""
+    setup = setup.model_copy(update={"remote": RemoteParams(port=0)})
+    for backend, arms in (("sim", ["left", "right"]), ("ur", [])):
+        remote = remote_side(setup, Mode.REMOTE_BASIC, RealClock(), backend)
+        await remote.signalling.start()
+        try:
+            async with aiohttp.ClientSession() as http, http.get(
+                remote.signalling.url + "/viewer/config.json"
+            ) as r:  # fmt: skip
+                served = await r.json()
+        finally:
+            await remote.signalling.close()
+        assert served["backend"] == backend and [a["name"] for a in served["arms"]] == arms
+        assert remote.virtual_leader is (backend == "sim")

@@ -174,7 +174,7 @@ def test_the_link_is_seeded_and_keeps_to_its_profile() -> None:
 
 
 def test_a_link_whose_jitter_exceeds_its_delay_is_refused() -> None:
-    with pytest.raises(ValueError, match=r"jitter_s 0\.02 must not exceed delay_s 0\.01"):
+    with pytest.raises(ValueError, match=r"jitter_s = 0\.02 s exceeds delay_s = 0\.01 s"):
         Link(delay_s=0.01, jitter_s=0.02)
 
 

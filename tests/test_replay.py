@@ -17,6 +17,7 @@ from sparkd.control.replay import ReplayLeader
 from sparkd.recording.dataset_view import DatasetView
 from sparkd.setup.config import CONFIGS, ConfigError, Setup
 from sparkd.timing.clock import SimClock
+from tests.support.held_pedal import following_under_a_held_pedal, held_after_a_new_leader
 from tests.support.recording import record_sim
 
 
@@ -132,5 +133,35 @@ async def test_a_replay_that_cannot_be_done_says_why(setup: Setup, tmp_path: Pat
     with pytest.raises(ConfigError, match="no dataset sparkd can replay"):
         await prepare_replay(_args(tmp_path / "elsewhere"))
     for pedal in ("held", "scripted:demo"):  # the UR arms move only under a SPARK pedal
-        with pytest.raises(ConfigError, match="only the simulated bench replays unattended"):
+        said = (
+            rf"^--pedal {pedal} on --backend ur moves real arms with no person's pedal: "
+            r"give a person's leader \(--pedal serial\[:PORTS\]\)$"
+        )  # a replay on real arms has no --unattended
+        with pytest.raises(ConfigError, match=said):
             await prepare_replay(_args(tmp_path, backend="ur", pedal=pedal))
+
+
+async def test_a_replay_that_takes_over_a_held_pedal_waits_for_a_release_and_a_press(
+    setup: Setup,
+) -> None:
+    """A replay handed to an arm that follows its operator under a held pedal: the arm stops
+    where it is; the way to the episode's start and the episode begin only after that pedal
+    has been released and pressed again."""
+    start = {m.name: np.array(m.start_q_rad) for m in setup.scene.arms}
+    bench = await following_under_a_held_pedal(setup, start, np.array([0.3, 0, 0, 0, 0, 0]))
+    clock, daemon, left, foot = bench.clock, bench.daemon, bench.left, bench.foot
+    # One second of episode from the start pose: the shoulder 0.2 rad on, the gripper closing.
+    path = start["left"] + np.linspace(0.0, 1.0, 31)[:, None] * np.array([0, 0.2, 0, 0, 0, 0])
+    targets = np.column_stack([path, np.linspace(0.0, 1.0, 31)])
+    replay = ReplayLeader(foot, left.arm.state().q, start["left"], targets, 30, 1.0,
+                          setup.guard.home_speed_rad_s, clock, left.following)  # fmt: skip
+    left.lead(replay)
+    await held_after_a_new_leader(bench, setup.guard.stop_decel_rad_s2)
+    assert replay.played_s == 0.0
+    foot.pedal = False
+    await clock.run_until(5.1)
+    foot.pedal = True  # a fresh press: the way to the start, then the episode
+    await clock.run_until(9.0)
+    assert replay.done
+    assert np.abs(left.arm.state().q - path[-1]).max() < 0.01
+    await daemon.shutdown()

@@ -71,20 +71,25 @@ def test_the_installed_unit_passes_systemd_analyze_verify(tmp_path: Path) -> Non
 
 
 @pytest.mark.systemd
-def test_make_install_service_writes_a_unit_for_the_lab_setup(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    ("settings", "args"),
+    [(["MODE=remote-fgc"], "--mode remote-fgc --backend ur"),
+     (["MODE=local", "LEADER=serial"], "--mode local --backend ur --leader serial")],
+)  # fmt: skip
+def test_make_install_service_writes_a_unit_for_the_lab_setup(
+    tmp_path: Path, settings: list[str], args: str
+) -> None:
     root = Path(__file__).resolve().parent.parent
     venv = Path(sys.executable).parent.parent
     # `-o install`: the environment is set up already (the test runs in it).
     done = subprocess.run(
         ["make", "-s", "-o", "install", "install-service", f"VENV={venv}",
-         f"UNIT_DIR={tmp_path}", "MODE=remote-fgc"],
+         f"UNIT_DIR={tmp_path}", *settings],
         cwd=root, capture_output=True, text=True, check=False,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
     unit = tmp_path / "sparkd.service"
-    assert f"--config {root / 'sparkd/configs/lab.example.toml'} --mode remote-fgc" in (
-        unit.read_text()
-    )
+    assert f"--config {root / 'sparkd/configs/lab.example.toml'} {args}\n" in unit.read_text()
     verified = _verify(unit)
     assert verified.returncode == 0 and verified.stdout + verified.stderr == "", verified.stderr
 
@@ -92,7 +97,7 @@ def test_make_install_service_writes_a_unit_for_the_lab_setup(tmp_path: Path) ->
 @pytest.mark.systemd
 def test_systemd_analyze_verify_reports_a_bad_option(tmp_path: Path) -> None:
     """The check above can fail: a watchdog timeout systemd cannot read is reported."""
-    unit = _install(tmp_path)
+    unit = _install(tmp_path, "--leader", "serial")
     unit.write_text(unit.read_text().replace("WatchdogSec=2s", "WatchdogSec=soon"))
     assert "Failed to parse sec value, ignoring: soon" in _verify(unit).stderr
 
@@ -100,11 +105,51 @@ def test_systemd_analyze_verify_reports_a_bad_option(tmp_path: Path) -> None:
 def test_service_install_refuses_a_setup_that_does_not_load(tmp_path: Path) -> None:
     setup = copy_configs(tmp_path, "[service]\nstall_s = 0\n")
     done = subprocess.run(
-        [SPARKD, "service", "install", "--config", str(setup), "--unit-dir", str(tmp_path)],
+        [SPARKD, "service", "install", "--config", str(setup), "--unit-dir", str(tmp_path),
+         "--leader", "serial"],
         capture_output=True, text=True, check=False,
     )  # fmt: skip
     assert done.returncode == 2 and "service.stall_s" in done.stderr
     assert "Traceback" not in done.stderr and not (tmp_path / "sparkd.service").exists()
+
+
+def test_a_local_service_follows_only_a_persons_leader_named_in_its_unit(tmp_path: Path) -> None:
+    """The service is never unattended: no default leader, no scripted one, on either backend;
+    the remote modes take the operator's."""
+    setup = copy_configs(tmp_path)
+    unit = tmp_path / "sparkd.service"
+
+    def install(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [SPARKD, "service", "install", "--config", str(setup), "--unit-dir", str(tmp_path),
+             "--user", "root", *args],
+            capture_output=True, text=True, check=False,
+        )  # fmt: skip
+
+    for args, said in [
+        ((), "--mode local needs --leader: the arms the service moves follow a person's leader "
+             "(--leader serial[:PORTS])"),
+        (("--leader", "scripted:demo"), "--leader scripted:demo in a service moves the arms "
+         "with no person's pedal: give a person's leader (--leader serial[:PORTS])"),
+        (("--leader", "scripted:demo", "--backend", "sim"), "--leader scripted:demo in a "
+         "service moves the arms with no person's pedal"),
+        (("--mode", "remote-fg", "--leader", "serial"),
+         "--mode remote-fg takes leaders and gloves from the operator"),
+    ]:  # fmt: skip
+        done = install(*args)
+        assert done.returncode == 2 and done.stdout == "", (args, done.stderr)
+        (line,) = done.stderr.splitlines()
+        assert line.startswith(f"sparkd: error: {said}"), (args, line)
+        assert not unit.exists()
+    done = install("--leader", "serial:left=/dev/ttyUSB0,right=/dev/ttyUSB1")
+    assert done.returncode == 0, done.stderr
+    (exec_start,) = [
+        line for line in unit.read_text().splitlines() if line.startswith("ExecStart=")
+    ]
+    assert exec_start.endswith(
+        f"run --config {setup} --mode local --backend ur "
+        "--leader serial:left=/dev/ttyUSB0,right=/dev/ttyUSB1"
+    )
 
 
 async def test_ready_waits_for_every_link_and_stopping_comes_with_the_shutdown(
@@ -268,8 +313,8 @@ async def test_on_the_ur_backend_ready_comes_once_both_links_stream(tmp_path: Pa
         assert line.startswith("UR controllers on "), line
         hosts = line.removeprefix("UR controllers on ").strip().split(", ")
         proc = subprocess.Popen(
-            [SPARKD, "run", "--backend", "ur", "--leader", "scripted:demo", "--report",
-             str(report)],
+            [SPARKD, "run", "--backend", "ur", "--leader", "scripted:demo", "--unattended",
+             "--report", str(report)],
             env=_environment(manager, 2.0), stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         try:

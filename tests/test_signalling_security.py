@@ -1,39 +1,61 @@
 """What strangers can do to the robot's server, against the real server on loopback with real
 aiortc offers: cross-site and rebound requests, oversized and malformed bodies, bad
 `Authorization` headers, floods and half-open sessions are refused cheaply and change nothing;
-the tokens and the plain-HTTP rule are checked at start."""
+the tokens and the plain-HTTP rule are checked at start, and the tokens made at start reach
+private files and a person's terminal, never a log."""
 
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
-from collections.abc import AsyncIterator
+import os
+import pty
+import signal
+import stat
+import subprocess
+import sys
+import urllib.error
+import urllib.request
+from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
 import aiohttp
 import pytest
 from aiortc import RTCPeerConnection, sdp
 
+from drivers.base import LeaderError
 from drivers.remote.leader import RemoteLeaders
-from drivers.wire.channel_events import EStop, Event, encode_event
+from drivers.wire.channel_events import EStop, Event, Heartbeat, encode_event
+from drivers.wire.channel_messages import LeaderArmSample, LeaderMessage, encode_leader
 from sparkd.cli.main import main
 from sparkd.remote import signalling as signalling_module
 from sparkd.remote.operator_bridge import OperatorBridge
 from sparkd.remote.peer_session import PeerSession, Role, open_channels
-from sparkd.remote.signalling import MAX_OFFER_BYTES, SECURITY_HEADERS, Signalling
+from sparkd.remote.signalling import (
+    MAX_OFFER_BYTES,
+    MAX_OFFER_LINES,
+    MAX_OFFER_SECTIONS,
+    MAX_SECTION_CANDIDATES,
+    SECURITY_HEADERS,
+    Signalling,
+)
 from sparkd.setup.config import CONFIGS, ConfigError
 from sparkd.setup.remote_params import RemoteParams
-from sparkd.timing.clock import RealClock
+from sparkd.testing.offers import chromium_offer, largest_offer, offer_body
+from sparkd.timing.clock import RealClock, SimClock
+from tests.support.configs import copy_configs
 from tests.support.peers import connect, server
+from tests.support.ports import free_port
 from tests.support.ur import until
 
 
-async def an_offer() -> str:
-    """A real aiortc offer with the three channels, from a peer that is gone at once: whoever
-    posts it never completes the connection."""
+async def an_offer(videos: int = 0) -> str:
+    """A real aiortc offer with the three channels (and `videos` recvonly video sections), from
+    a peer that is gone at once: whoever posts it never completes the connection."""
     pc = RTCPeerConnection()
     open_channels(pc)
+    for _ in range(videos):
+        pc.addTransceiver("video", direction="recvonly")
     await pc.setLocalDescription(await pc.createOffer())
     offer = pc.localDescription.sdp
     await pc.close()
@@ -53,10 +75,6 @@ async def post(
     ) as reply:  # fmt: skip
         await reply.read()
         return reply.status
-
-
-def offer_body(sdp_text: str, role: str = "viewer") -> bytes:
-    return json.dumps({"sdp": sdp_text, "type": "offer", "role": role}).encode()
 
 
 def bearer(signalling: Signalling, role: Role = Role.OPERATOR) -> dict[str, str]:
@@ -188,6 +206,64 @@ async def test_offers_are_rate_limited_per_address() -> None:
         assert signalling.refused == {400: 3, 429: 1}
 
 
+def with_lines(sdp_text: str, lines: int, end: str = "\r\n") -> str:
+    """`sdp_text` grown to `lines` lines by an attribute nobody reads, each ended by `end`."""
+    return sdp_text + f"a=x-filler{end}" * (lines - len(sdp_text.splitlines()))
+
+
+def with_candidates(sdp_text: str, candidates: int) -> str:
+    """`sdp_text` with host candidates added to its first media section to make `candidates`
+    there."""
+    start = sdp_text.index("\r\nm=")
+    have = sdp_text.count("a=candidate:", start, sdp_text.index("\r\nm=", start + 1))
+    first = sdp_text.index("a=candidate:", start)
+    extra = "".join(f"a=candidate:{k} 1 udp 2113937151 192.0.2.{k + 1} 9 typ host\r\n"
+                    for k in range(candidates - have))  # fmt: skip
+    return sdp_text[:first] + extra + sdp_text[first:]
+
+
+async def grown(cap: str, count: int) -> str:
+    """A browser's or aiortc's offer with `count` of what `cap` limits."""
+    if cap == "media-sections":
+        return await an_offer(videos=count - 1)
+    if cap == "candidates-in-a-section":
+        return with_candidates(chromium_offer(), count)
+    # Lines ended by a lone CR: aiortc's parser splits them as lines too.
+    return with_lines(chromium_offer(), count, "\r" if cap == "lines-ended-by-cr" else "\r\n")
+
+
+async def test_the_browsers_offer_and_the_largest_one_like_it_are_answered() -> None:
+    async with server() as (signalling, _):
+        viewer = bearer(signalling, Role.VIEWER)
+        for sdp_text in (chromium_offer(), largest_offer()):
+            assert await post(signalling.url, viewer, offer_body(sdp_text)) == 200
+        assert len(offer_body(largest_offer())) > MAX_OFFER_BYTES - 200
+        assert len(signalling.sessions) == 2 and not signalling.refused
+
+
+@pytest.mark.parametrize(
+    ("cap", "limit", "status"),
+    [
+        ("lines", MAX_OFFER_LINES, 413),
+        ("lines-ended-by-cr", MAX_OFFER_LINES, 413),
+        ("media-sections", MAX_OFFER_SECTIONS, 400),
+        ("candidates-in-a-section", MAX_SECTION_CANDIDATES, 400),
+    ],
+)
+async def test_an_offer_one_past_a_cap_is_refused_before_any_sdp_parser_runs(
+    monkeypatch: pytest.MonkeyPatch, cap: str, limit: int, status: int
+) -> None:
+    async with server() as (signalling, _):
+        viewer = bearer(signalling, Role.VIEWER)
+        at, past = await grown(cap, limit), await grown(cap, limit + 1)
+        parsers = Parsers(monkeypatch)
+        assert len(offer_body(past)) <= MAX_OFFER_BYTES  # the cap refuses it, not its size
+        assert await post(signalling.url, viewer, offer_body(past)) == status
+        assert parsers.sdps == 0 and not signalling.sessions and signalling.refused == {status: 1}
+        assert await post(signalling.url, viewer, offer_body(at)) == 200
+        assert parsers.sdps > 0 and len(signalling.sessions) == 1
+
+
 async def test_four_half_open_viewers_leave_the_operators_slot_free() -> None:
     async with server(max_sessions=5) as (signalling, _):
         url, body = signalling.url, offer_body(await an_offer())
@@ -263,6 +339,115 @@ def test_the_tokens_must_differ_and_be_kept_private(
     )
 
 
+def test_the_tokens_made_at_start_are_saved_for_their_owners_and_the_directions_hold_none(
+    tmp_path: Path,
+) -> None:
+    own = tmp_path / "own.token"
+    own.write_text("the-operators-own-token-0123456789\n")
+    own.chmod(0o600)
+    made = Signalling(
+        RemoteParams(operator_token_file=own), RealClock(), RemoteLeaders(RealClock())
+    )
+    earlier = tmp_path / "viewer.token"  # an earlier run's, readable by others
+    earlier.write_text("an-earlier-runs-token\n")
+    earlier.chmod(0o644)
+    files = made.save_generated(tmp_path)
+    assert files == {Role.VIEWER: earlier}  # a token from a file is its owner's: not copied
+    assert earlier.read_text() == made.tokens[Role.VIEWER] + "\n"
+    assert stat.S_IMODE(earlier.stat().st_mode) == 0o600
+    assert not (tmp_path / "operator.token").exists()
+    said = made.directions(files)
+    assert said == (
+        f"http://127.0.0.1:8080/#token=TOKEN with the viewer's token (in {earlier}); to drive, "
+        "the operator's (in operator_token_file) and &role=operator"
+    )
+    assert all(token not in said for token in made.tokens.values())
+
+
+def _lines(fd: int) -> Iterator[str]:
+    """The lines written to `fd` (a pipe's or a terminal's reading end) until the writer is
+    gone (a terminal's end then reads as an I/O error)."""
+    with os.fdopen(fd, "rb") as stream:
+        while True:
+            try:
+                line = stream.readline()
+            except OSError:
+                return
+            if not line:
+                return
+            yield line.decode()
+
+
+@pytest.mark.parametrize("terminal", [False, True], ids=["journal", "terminal"])
+def test_sparkd_run_keeps_its_tokens_in_private_files_and_off_every_log(
+    terminal: bool, tmp_path: Path
+) -> None:
+    """`sparkd run --mode remote-basic` on the simulated bench: the tokens it makes are in
+    0600 files beside its control socket while it runs. Under the journal (stderr not a
+    terminal, `$JOURNAL_STREAM` naming it: the journal's lines, as journald would keep them) no
+    token is in anything it writes, a logged request that carried one included; a person's
+    terminal (`make demo`) gets the page's URL with them."""
+    port = free_port()
+    config = copy_configs(tmp_path, f'[remote]\nport = {port}\n[service]\nlog_level = "debug"\n')
+    runtime = tmp_path / "runtime"
+    runtime.mkdir(mode=0o700)
+    env = {**os.environ, "XDG_RUNTIME_DIR": str(runtime)}
+    reading, writing = pty.openpty() if terminal else os.pipe()
+    if not terminal:
+        written = os.fstat(writing)
+        env["JOURNAL_STREAM"] = f"{written.st_dev}:{written.st_ino}"
+    sparkd = Path(sys.executable).parent / "sparkd"
+    proc = subprocess.Popen(
+        [sparkd, "run", "--config", str(config), "--mode", "remote-basic", "--duration", "60"],
+        stdout=subprocess.PIPE, stderr=writing, env=env, text=True,
+    )  # fmt: skip
+    os.close(writing)
+    lines = _lines(reading)
+    seen: list[str] = []
+    try:
+        for line in lines:
+            seen.append(line)
+            if "open the viewer at" in line:
+                break
+        else:
+            raise AssertionError(f"the daemon ended before it said where the viewer is: {seen}")
+        files = {role: runtime / "sparkd" / f"{role}.token" for role in ("operator", "viewer")}
+        tokens = {}
+        for role, file in files.items():
+            info = file.stat()
+            assert stat.S_IMODE(info.st_mode) == 0o600 and info.st_uid == os.getuid()
+            tokens[role] = file.read_text().strip()
+        assert min(len(t) for t in tokens.values()) >= 32
+        # An offer with the operator's token that is refused, and so logged.
+        request = urllib.request.Request(
+            f"http://127.0.0.1:{port}/offer", data=b"{}", method="POST",
+            headers={"Authorization": f"Bearer {tokens['operator']}",
+                     "Content-Type": "application/json"},
+        )  # fmt: skip
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(request, timeout=30)
+        assert refused.value.code == 400
+        proc.send_signal(signal.SIGTERM)
+        seen.extend(lines)
+        assert proc.wait(60) == 0, "".join(seen)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.stdout is not None
+    stderr, stdout = "".join(seen), proc.stdout.read()
+    assert "request refused (400): not an offer" in stderr  # what it logged is here
+    assert not any(f.exists() for f in files.values())  # gone with the run
+    if terminal:
+        url = f"http://127.0.0.1:{port}/#token="
+        invitation = f"{url}{tokens['viewer']}; to drive: {url}{tokens['operator']}&role=operator"
+        assert invitation in stderr
+        return
+    assert "<6>" in stderr  # the journal's format: its priority prefix
+    for token in tokens.values():
+        assert token not in stderr and token not in stdout
+    assert f"(in {files['viewer']}); to drive, the operator's (in {files['operator']})" in stderr
+
+
 def test_plain_http_off_loopback_is_refused(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -324,6 +509,65 @@ async def test_a_viewers_estop_is_passed_on_only_where_allowed(viewer_estop: boo
         else:
             await until(lambda: session.refused_control == 1, 5.0, "the e-stop refused")
             assert not taken
+        await pc.close()
+    finally:
+        await signalling.close()
+
+
+async def test_a_peers_events_past_its_rate_limit_are_dropped_but_never_a_stop_that_stops(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Heartbeats and e-stops share a session's bucket (2 at once, then 1/s), on a simulated
+    clock that moves only when told."""
+    clock = SimClock()
+    leaders = RemoteLeaders(clock)
+    taken: list[Event] = []
+
+    def on_event(session: PeerSession, event: Event) -> None:
+        taken.append(event)
+        if isinstance(event, EStop):  # as the remote side does: every arm held
+            leaders.estop()
+
+    params = RemoteParams(port=0, event_burst=2, event_rate_per_s=1.0)
+    signalling = Signalling(params, clock, leaders, on_event)
+    await signalling.start()
+    answers: list[Event] = []
+    try:
+        status, pc, channels = await connect(
+            signalling.url, "viewer", signalling.tokens[Role.VIEWER], answers
+        )
+        assert status == 200 and pc is not None and channels is not None
+        (session,) = signalling.sessions
+        events = channels["events"]
+        await until(lambda: events.readyState == "open", 5.0, "events open")
+        with caplog.at_level(logging.INFO, "sparkd.remote.peer_session"):
+            for t_us in (1, 2, 3):
+                events.send(encode_event(Heartbeat(t_us=t_us)))
+            await until(lambda: session.over_limit == 1, 5.0, "the third heartbeat dropped")
+            assert session.last_heartbeat_us == 2
+            # Past the limit, the e-stop that stops the arms goes through; its repeat, with
+            # every arm held already, is dropped.
+            events.send(encode_event(EStop()))
+            events.send(encode_event(EStop()))
+            await until(lambda: session.over_limit == 2, 5.0, "the repeated e-stop dropped")
+            assert [type(e) for e in taken] == [Heartbeat, Heartbeat, EStop] and leaders.held
+            # The operator's pedal seen up frees the arms: the next e-stop stops them again.
+            up = LeaderArmSample((0.0,) * 6, 0.0, False, LeaderError.NONE, 0)
+            leaders.receive(encode_leader(LeaderMessage(1, 0, {"left": up, "right": up})))
+            assert not leaders.held
+            events.send(encode_event(EStop()))
+            await until(lambda: len(taken) == 4, 5.0, "the e-stop after the release taken")
+            # A second later the bucket holds one more event, and the log may say so again.
+            await clock.run_until(1.0)
+            for t_us in (4, 5):
+                events.send(encode_event(Heartbeat(t_us=t_us)))
+            await until(lambda: session.over_limit == 3, 5.0, "the fifth heartbeat dropped")
+        assert session.last_heartbeat_us == 4 and signalling.events_over_limit == 3
+        # One line a second at most: at the first drop, and after the clock moved on.
+        said = [r.getMessage() for r in caplog.records if "past the rate limit" in r.getMessage()]
+        assert said == [f"viewer: events past the rate limit dropped: {n} so far (2 at once, "
+                        "then 1/s)" for n in (1, 3)]  # fmt: skip
+        await until(lambda: [e.echo_us for e in answers] == [1, 2, 4], 5.0, "three answers")
         await pc.close()
     finally:
         await signalling.close()

@@ -294,7 +294,7 @@ def test_only_contacts_count_as_residual_torque(world: World, setup: Setup) -> N
 
 @pytest.mark.emulator
 def test_the_joint_torque_limit_trips_a_protective_stop(setup: Setup) -> None:
-    limits = ProtectiveStopLimits(tool_force_n=1000.0, joint_torque_nm=[30.0] * 6)
+    limits = ProtectiveStopLimits(tool_force_n=500.0, joint_torque_nm=[30.0] * 6)
     world = World(setup.robot, setup.scene.model_copy(update={"protective_stop": limits}))
     before, stopped, _ = press_until_stopped(world, "right", DHChain(setup.robot))
     assert np.max(np.abs(before.joint_torque)) <= 30.0 < np.max(np.abs(stopped.joint_torque))

@@ -132,20 +132,32 @@ async def test_the_gripper_closes_and_opens_through_the_emulated_urcap() -> None
 
 @pytest.mark.realtime
 def test_sparkd_runs_two_emulated_ur5e_arms_end_to_end(tmp_path: Path) -> None:
-    """`sparkd sim ur` beside `sparkd run --backend ur` with the scripted demo leader."""
+    """`sparkd sim ur` beside `sparkd run --backend ur` with the scripted demo leader: refused
+    before anything reaches the controllers, then run as declared unattended."""
     emulator = subprocess.Popen(
-        [SPARKD, "sim", "ur", "--duration", "40"],
+        [SPARKD, "sim", "ur", "--duration", "60"],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
         assert emulator.stdout is not None
         assert emulator.stdout.readline().startswith("UR controllers on 127.0.0.2, 127.0.0.3")
         report = tmp_path / "r.json"
+        run = [SPARKD, "run", "--backend", "ur", "--duration", "8", "--leader", "scripted:demo",
+               "--report", str(report)]  # fmt: skip
+        refused = subprocess.run(run, capture_output=True, text=True, timeout=60, check=False)
+        assert refused.returncode == 2 and refused.stdout == "", refused.stderr
+        assert refused.stderr.splitlines() == [
+            "sparkd: error: --leader scripted:demo on --backend ur moves real arms with no "
+            "person's pedal: give a person's leader (--leader serial[:PORTS]) or declare the "
+            "run unattended (--unattended)"
+        ]
+        for host in ("127.0.0.2", "127.0.0.3"):  # no link worker ever spoke to a controller
+            stats = asyncio.run(ask(host, "stats"))
+            assert stats["packages_sent"] == 0 and stats["commands"] == {}, stats
+        assert not report.exists()
         done = subprocess.run(
-            [SPARKD, "run", "--backend", "ur", "--duration", "8",
-             "--leader", "scripted:demo", "--report", str(report)],
-            capture_output=True, text=True, timeout=60, check=False,
-        )  # fmt: skip
+            [*run, "--unattended"], capture_output=True, text=True, timeout=60, check=False
+        )
     finally:
         emulator.send_signal(signal.SIGINT)
         emulator.wait(timeout=10)
@@ -193,6 +205,74 @@ async def test_sigusr1_recovers_a_protective_stop_on_the_ur_backend(setup: Setup
             assert stats["safety_mode"] == 1 and stats["early_unlocks"] == 0
             assert stats["protective_stops"] == 1
             assert await max_speed(hosts[0]) < 1e-3  # nothing moves without a new press
+        finally:
+            daemon.enabled = False
+            await daemon.shutdown()
+
+
+UR_SAFETY_STOPS = {
+    "SAFEGUARD_STOP": "safeguard stop",
+    "SYSTEM_EMERGENCY_STOP": "system emergency stop",
+    "ROBOT_EMERGENCY_STOP": "robot emergency stop",
+    "VIOLATION": "safety violation",
+    "FAULT": "safety fault",
+}
+"""The controller's safety stops the fault port can hold (`safety NAME`), and their causes."""
+
+
+@pytest.mark.slow
+@pytest.mark.realtime  # the daemon and the link workers at 500 Hz on the real clock
+async def test_each_safety_stop_of_the_controller_holds_the_arm_until_normal_and_pressed(
+    setup: Setup,
+) -> None:
+    """The emulated controller put in each of UR's safety stops while the arm moves: the guard
+    sends zero and says which stop it is, and the arm moves again only once the status is
+    normal, the program plays again (a new link worker uploads it) and the pedal has been
+    released and pressed; a press during the stop does nothing."""
+    hosts = ("127.0.0.137", "127.0.0.138")
+    link = link_params(*hosts).model_copy(update={"restart_backoff_s": (0.2, 0.2)})
+    setup = setup.model_copy(update={"ur": link})
+    clock = RealClock()
+    with ur_controllers(*hosts, lifetime_s=150.0):
+        arms = await open_ur_arms(setup)
+        start = {m.name: np.array(m.start_q_rad) for m in setup.scene.arms}
+        leaders = {n: FootLeader(q, clock) for n, q in start.items()}
+        daemon = build_ur(setup, clock, leaders, arms)  # type: ignore[arg-type]
+        realtime.watch(daemon.control_loop)  # the test's own record, if it fails
+        left, foot = daemon.controls["left"], leaders["left"]
+        away = np.array([0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
+        daemon.start()
+        try:
+            await until(lambda: daemon.control_loop.ticks > 5, 1.0, "the pedal seen up")
+            for k, (status, cause) in enumerate(UR_SAFETY_STOPS.items()):
+                foot.q = start["left"] + (away if k % 2 == 0 else -away)  # somewhere to go
+                foot.pedal = True
+                await until(lambda: at_speed(hosts[0]), 5.0, f"the arm moves before {status}")
+                await ask(hosts[0], f"safety {status}")
+                await until(lambda c=cause: left.snapshot.reason.startswith(c + ": "), 1.0, status)
+                assert left.snapshot.mode is ArmMode.STOPPED
+                await until(lambda: not np.any(left.snapshot.qd_sent_rad_s), 1.0, "zero sent")
+                await until(lambda: at_rest(hosts[0]), 3.0, f"at rest in {status}")
+                foot.pedal = False  # released and pressed during the stop: nothing
+                ticks = daemon.control_loop.ticks
+                await until(lambda t=ticks: daemon.control_loop.ticks > t + 20, 1.0, "ticks")
+                foot.pedal = True
+                for _ in range(20):
+                    assert await max_speed(hosts[0]) < 1e-3, status
+                    assert left.snapshot.mode is ArmMode.STOPPED, status
+                await ask(hosts[0], "safety NORMAL")
+
+                def playing() -> bool:
+                    return arms["left"].streaming and left.arm.state().program_running
+
+                await until(playing, 20.0, f"the program plays again after {status}")
+                for _ in range(50):  # normal and playing, the pedal held: still nothing
+                    assert await max_speed(hosts[0]) < 1e-3, status
+                    assert left.snapshot.mode is ArmMode.STOPPED, status
+                foot.pedal = False
+                await until(lambda: left.snapshot.mode is ArmMode.IDLE, 2.0, "the pedal up")
+            foot.pedal = True  # and pressed: the arm follows again
+            await until(lambda: at_speed(hosts[0]), 5.0, "the arm moves after the last stop")
         finally:
             daemon.enabled = False
             await daemon.shutdown()

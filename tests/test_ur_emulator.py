@@ -154,10 +154,10 @@ async def test_a_program_sent_over_the_network_starts_only_on_a_ready_controller
         assert dashboard.answer("is in remote control") == "false"
         assert await upload(controller) == 1  # local control runs nothing sent over the network
         controller.fault("remote", "")
-        controller.fault("estop", "on")
+        controller.fault("safety", "ROBOT_EMERGENCY_STOP")
         assert dashboard.answer("safetystatus") == "Safetystatus: ROBOT_EMERGENCY_STOP"
         assert await upload(controller) == 1
-        controller.fault("estop", "off")
+        controller.fault("safety", "NORMAL")
         dashboard.answer("power off")
         assert dashboard.answer("robotmode") == "Robotmode: POWER_OFF"
         assert await upload(controller) == 1
@@ -173,3 +173,47 @@ async def test_a_program_sent_over_the_network_starts_only_on_a_ready_controller
         assert dashboard.answer("programState") == "STOPPED pick.urp"
     finally:
         await controller.script_port.close()
+
+
+@pytest.mark.parametrize(
+    "status",
+    ["SAFEGUARD_STOP", "SYSTEM_EMERGENCY_STOP", "ROBOT_EMERGENCY_STOP", "VIOLATION", "FAULT",
+     "RECOVERY"],
+)  # fmt: skip
+async def test_a_safety_stop_ends_the_program_and_it_stays_ended_once_cleared(
+    setup: Setup, status: str
+) -> None:
+    world = World(setup.robot, setup.scene)
+    controller = ArmController("127.0.0.59", world.arms["left"], world.grippers["left"], SimClock())
+    dashboard = controller.dashboard
+    await controller.script_port.start()
+    try:
+        assert await upload(controller) == 2
+        controller.fault("safety", status)
+        assert controller.state.values["runtime_state"] == 1  # the program stopped
+        controller.begin_cycle(0.0, 0.002)
+        world.step()
+        controller.end_cycle(0.0, 0.002)  # every cycle reports the status held
+        assert dashboard.answer("safetystatus") == f"Safetystatus: {status}"
+        assert controller.state.values["safety_status_bits"] == 1 << (
+            controller.state.values["safety_mode"] - 1  # type: ignore[operator]
+        )
+        assert await upload(controller) == 1  # nothing starts while it lasts
+        controller.fault("safety", "NORMAL")
+        controller.end_cycle(0.0, 0.004)
+        assert dashboard.answer("safetystatus") == "Safetystatus: NORMAL"
+        assert controller.state.values["runtime_state"] == 1  # cleared, still ended
+        assert await upload(controller) == 2  # a new upload plays
+    finally:
+        await controller.script_port.close()
+
+
+async def test_reduced_safety_keeps_the_program_and_a_bad_status_is_refused(setup: Setup) -> None:
+    world = World(setup.robot, setup.scene)
+    controller = ArmController("127.0.0.60", world.arms["left"], world.grippers["left"], SimClock())
+    controller.script.load()
+    controller.fault("safety", "REDUCED")
+    assert controller.dashboard.answer("safetystatus") == "Safetystatus: REDUCED"
+    assert controller.state.values["runtime_state"] == 2  # normal operation, tighter limits
+    with pytest.raises(ValueError, match=r"^safety 'PROTECTIVE_STOP': not one of NORMAL, "):
+        controller.fault("safety", "PROTECTIVE_STOP")  # that is `pstop`, with UR's 5 s rule

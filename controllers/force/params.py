@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, model_validator
 
 from controllers.bounds import bounded, positive
 
@@ -66,7 +66,7 @@ class ForceParams(BaseModel):
     zone_speed_m_s: Annotated[float, positive(3.0, "m/s")] = 3.0
     """The TCP's fastest speed in any direction inside `approach_zone_m` [m/s] (3: UR's own
     tool speed limit, i.e. no cap)."""
-    torque_sign: float = 1.0
+    torque_sign: Literal[1, -1] = 1
     """+1 when the arm reports τ with sparkd's sign (into a contact), −1 for the opposite."""
     floor_weight: Annotated[float, bounded(0.0, 1000.0, "rad²/m²")] = 0.0
     """Weight of the TCP-floor term [rad²/m²]; 0 leaves the term out of the graph."""
@@ -80,13 +80,6 @@ class ForceParams(BaseModel):
     """Weight of the joint-limit term [1]; 0 leaves it out."""
     joint_limit_margin_rad: Annotated[float, bounded(0.0, 1.0, "rad")] = 0.3
     """Distance from a position limit at which the joint-limit term starts to push [rad]."""
-
-    @field_validator("torque_sign")
-    @classmethod
-    def _unit_sign(cls, v: float) -> float:
-        if v not in (1.0, -1.0):
-            raise ValueError(f"torque_sign must be +1 or -1, not {v}")
-        return v
 
     @model_validator(mode="after")
     def _ramp_increases(self) -> ForceParams:

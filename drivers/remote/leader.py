@@ -110,6 +110,12 @@ class RemoteLeaders:
         self._fastest = (previous, min(current, offset))
         return offset - min(self._fastest)
 
+    @property
+    def held(self) -> bool:
+        """Every arm is held disengaged by an e-stop (its pedal not yet seen released since):
+        another e-stop would change nothing."""
+        return self._latched == set(self.arms)
+
     def estop(self) -> None:
         """The operator's stop button: every arm reads its pedal as up (so the guard stops it)
         until the operator's pedal is really released; only a new press engages again."""

@@ -1,8 +1,8 @@
 """`sparkd bench`: the control loop on the real clock (the mirror follower, then the force
 controller's default preset) beside a plain asyncio.sleep loop, then the
-leader path, the force controller, the UR link, the remote link and the browser (the other
-`sparkd.bench` modules). Writes `bench/results.json`, keeping the entries already there; its
-format and what each figure means: docs/architecture.md, "The bench".
+leader path, the force controller, the UR link, the remote link, the offer storm and the browser
+(the other `sparkd.bench` modules). Writes `bench/results.json`, keeping the entries already
+there; its format and what each figure means: docs/architecture.md, "The bench".
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from sparkd.bench.browser import bench_browser_latency
 from sparkd.bench.demo_daemon import run_demo_daemon
 from sparkd.bench.force import bench_force
 from sparkd.bench.metrics import bench_metrics
+from sparkd.bench.offers import bench_offers
 from sparkd.bench.record import bench_record
 from sparkd.bench.remote import bench_remote
 from sparkd.bench.serial import bench_serial
@@ -101,6 +102,7 @@ async def _all(config: Path, duration_s: float, out_dir: Path) -> dict[str, dict
     results.update(await bench_record(setup, duration_s))
     results.update(await bench_metrics(setup, duration_s))
     results.update(await bench_remote(setup, duration_s))
+    results.update(await bench_offers(setup, duration_s))
     results.update(await bench_browser_latency(out_dir, setup, duration_s))
     return results
 

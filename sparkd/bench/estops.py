@@ -20,6 +20,7 @@ import numpy as np
 from controllers.force.kinematics import base_transform
 from controllers.kinematics import DHChain
 from drivers.scripted_leader import (
+    SCRIPT_END_S,
     ArmTrajectory,
     ScriptedLeader,
     keyframe_script,
@@ -194,7 +195,7 @@ def handover_paths(
         path = straight_path(chain, start, delta, steps=40)
         times = PUSH_AT_S + np.linspace(0.0, float(np.linalg.norm(delta)) / speed_m_s, len(path))
         paths[mount.name] = ArmTrajectory(
-            t_s=times.tolist(), q_rad=path.tolist(), pedal_s=[[0.5, math.inf]]
+            t_s=times.tolist(), q_rad=path.tolist(), pedal_s=[[0.5, SCRIPT_END_S]]
         )
     return paths
 

@@ -19,6 +19,8 @@ from sparkd.setup.config import DEFAULT_SETUP, ConfigError, load_setup
 from sparkd.setup.modes import Mode
 
 SOCKET_HELP = "the daemon's control socket (default: in the runtime directory)"
+UNATTENDED_HELP = ("let a leader that is not a person's (scripted:NAME) move real arms: no pedal "
+                   "under anyone's foot")  # fmt: skip
 
 
 def calibration_path(args: argparse.Namespace) -> Path:
@@ -44,8 +46,10 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--leader",
         default=None,
-        help="local mode: scripted:NAME (demo, push, FILE; default demo) or serial[:PORTS]",
+        help="local mode: serial[:PORTS], or scripted:NAME (demo, push, FILE; the default, demo, "
+        "on --backend sim only)",
     )
+    run.add_argument("--unattended", action="store_true", help=UNATTENDED_HELP)
     run.add_argument("--glove", default=None, help="serial[:PORTS]: force gloves to drive")
     run.add_argument(
         "--follower", default=None, help="mirror, or force[:PRESET] (default: the setup's [force])"
@@ -91,6 +95,7 @@ def _parser() -> argparse.ArgumentParser:
     op.add_argument("--token-file", type=Path, default=None, help="the operator token")
     op.add_argument("--config", type=Path, default=DEFAULT_SETUP, help="setup TOML file")
     op.add_argument("--leader", default="serial", help="serial[:PORTS] or scripted:NAME")
+    op.add_argument("--unattended", action="store_true", help=UNATTENDED_HELP)
     op.add_argument("--glove", default=None, help="serial[:PORTS]: force gloves to drive")
     op.add_argument("--calibration", type=Path, default=None, help="leader calibration")
     op.add_argument("--duration", type=float, default=None, help="stop after S seconds")
@@ -139,6 +144,8 @@ def _parser() -> argparse.ArgumentParser:
     install.add_argument("--config", type=Path, required=True, help="the setup the service runs")
     install.add_argument("--mode", choices=[m.value for m in Mode], default="local")
     install.add_argument("--backend", choices=["sim", "ur"], default="ur")
+    install.add_argument("--leader", default=None, metavar="serial[:PORTS]",
+                         help="--mode local: the SPARK arms it follows (required)")  # fmt: skip
     install.add_argument("--record", type=Path, default=None, metavar="DIR",
                          help="record episodes into this folder")  # fmt: skip
     install.add_argument("--user", default=None, help="who runs it (default: who ran sudo)")

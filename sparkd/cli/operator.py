@@ -7,6 +7,7 @@ import asyncio
 import contextlib
 import sys
 from asyncio import FIRST_COMPLETED
+from collections.abc import Callable
 
 from sparkd.cli.main import calibration_path
 from sparkd.control.daemon import ServiceFailed
@@ -15,10 +16,25 @@ from sparkd.control.status import write_line
 from sparkd.remote.operator_bridge import OperatorBridge
 from sparkd.remote.operator_keys import OperatorKeys
 from sparkd.remote.signalling import read_token
-from sparkd.setup.config import load_setup
+from sparkd.setup.config import ConfigError, load_setup
 from sparkd.timing.clock import RealClock
 from sparkd.timing.loop import Loop
-from sparkd.wiring.leaders import make_gloves, make_leaders
+from sparkd.wiring.leaders import check_attended, is_persons_hand, make_gloves, make_leaders
+
+
+def _vetting(args: argparse.Namespace) -> Callable[[str], None] | None:
+    """What the bridge asks of the robot before it drives, for a leader that is not a person's
+    hand (None for one that is: it may drive any robot): a robot that is not simulated (or does
+    not say) takes it only in a run declared unattended."""
+    if is_persons_hand(args.leader):
+        return None
+
+    def vet(backend: str) -> None:
+        if backend != "sim":
+            real = f"toward {args.robot} (backend {backend or 'not said'}) moves real arms"
+            check_attended(args.leader, real, args.unattended)
+
+    return vet
 
 
 async def run_operator(args: argparse.Namespace) -> None:
@@ -27,9 +43,8 @@ async def run_operator(args: argparse.Namespace) -> None:
     clock = RealClock()
     leaders, services = make_leaders(args.leader, setup, clock, calibration_path(args))
     gloves, glove_services = make_gloves(args.glove, setup, clock)
-    bridge = OperatorBridge(
-        args.robot, read_token(args.token_file), leaders, gloves, clock, params=setup.remote
-    )
+    bridge = OperatorBridge(args.robot, read_token(args.token_file), leaders, gloves, clock,
+                            params=setup.remote, vet_robot=_vetting(args))  # fmt: skip
     keys = OperatorKeys(bridge, args.task, args.name)
     jobs = [*services, *glove_services, bridge.run]
     if args.status:
@@ -48,6 +63,8 @@ async def run_operator(args: argparse.Namespace) -> None:
         task.cancel()
     await asyncio.gather(stop, *tasks, return_exceptions=True)
     failed = next((t.exception() for t in tasks if not t.cancelled() and t.exception()), None)
+    if isinstance(failed, ConfigError):  # the robot is not one the leaders may drive
+        raise failed
     if failed is not None:  # a device link or the bridge itself gave up
         raise ServiceFailed(failed, "the gloves were switched off") from failed
     error = bridge.last_error or "none"

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 
-from controllers.guard import ArmMode
 from sparkd.cli.main import calibration_path
 from sparkd.control.arm_control import ArmControl
 from sparkd.control.daemon import Daemon
@@ -21,7 +20,7 @@ from sparkd.recording.dataset_view import DatasetView
 from sparkd.setup.config import ConfigError, Setup, load_setup
 from sparkd.setup.modes import Mode
 from sparkd.timing.clock import Clock, RealClock, SimClock
-from sparkd.wiring.leaders import held_pedals, make_leaders
+from sparkd.wiring.leaders import check_attended, held_pedals, make_leaders
 from sparkd.wiring.robot import build_sim, build_ur, for_mode, open_ur_arms
 from sparkd.wiring.service import watch_stalls
 
@@ -92,11 +91,8 @@ async def prepare_replay(args: argparse.Namespace) -> Replay:
     setup = for_mode(load_setup(args.config), Mode.LOCAL, "mirror")
     arms = [m.name for m in setup.scene.arms]
     targets, starts, fps = episode_paths(args.root, args.episode, arms)
-    if args.backend != "sim" and args.pedal.partition(":")[0] != "serial":
-        raise ConfigError(
-            f"--pedal {args.pedal}: only the simulated bench replays unattended; the UR arms "
-            "replay while an operator holds a SPARK pedal (--pedal serial[:PORTS])"
-        )
+    if args.backend != "sim":  # a replay on real arms is never unattended: a person's pedal
+        check_attended(args.pedal, f"on --backend {args.backend} moves real arms", None, "--pedal")
     clock: Clock = SimClock() if args.clock == "sim" else RealClock()
     if args.pedal == "held":
         pedals, services = held_pedals(setup, clock), []
@@ -130,7 +126,6 @@ def _replaying(control: ArmControl, setup: Setup, clock: Clock, targets: np.ndar
                start_q: np.ndarray, fps: int, speed: float) -> ReplayLeader:  # fmt: skip
     """`control`'s leader from now on: the episode's, its pedal the one it had."""
     leader = ReplayLeader(control.leader, control.arm.state().q, start_q, targets, fps, speed,
-                          setup.guard.home_speed_rad_s, clock,
-                          lambda: control.guard.mode is ArmMode.ENGAGED)  # fmt: skip
-    control.leader = leader
+                          setup.guard.home_speed_rad_s, clock, control.following)  # fmt: skip
+    control.lead(leader)
     return leader

@@ -15,13 +15,14 @@ from sparkd.remote.service import RemoteSide
 from sparkd.service.journal import configure_logging
 from sparkd.setup.config import ConfigError, Setup, load_setup, load_task
 from sparkd.setup.modes import Mode
+from sparkd.setup.runtime_dir import runtime_dir
 from sparkd.timing.clock import Clock, RealClock, SimClock
 from sparkd.trials.control_socket import default_path
 from sparkd.trials.trials_file import TrialsFile
 from sparkd.wiring.cameras import make_cameras
-from sparkd.wiring.leaders import make_gloves, make_leaders
+from sparkd.wiring.leaders import from_operator, local_leader, make_gloves, make_leaders
 from sparkd.wiring.recording import attach_recorder
-from sparkd.wiring.remote import remote_side, remote_sources
+from sparkd.wiring.remote import attach_token_files, remote_side, remote_sources
 from sparkd.wiring.robot import build_sim, build_ur, for_mode, open_ur_arms
 from sparkd.wiring.service import attach_service
 from sparkd.wiring.trials import attach_control_socket, attach_task, attach_trials, for_task
@@ -33,14 +34,13 @@ def _sources(
     """Leaders, gloves and their services: the local devices of `--leader`/`--glove`, or in a
     remote mode the operator's, through the remote side."""
     if not mode.remote:
-        leader = args.leader or "scripted:demo"
+        leader = local_leader(args.leader, args.backend, args.unattended)
         leaders, services = make_leaders(leader, setup, clock, calibration_path(args))
         gloves, glove_services = make_gloves(args.glove, setup, clock)
         return leaders, gloves, [*services, *glove_services], None
     if args.leader is not None or args.glove is not None:
-        raise ConfigError(f"--mode {mode.value} takes leaders and gloves from the operator")
-    # Only a simulated robot offers the page's sliders.
-    remote = remote_side(setup, mode, clock, virtual_leader=args.backend == "sim")
+        raise from_operator(mode)
+    remote = remote_side(setup, mode, clock, args.backend)
     leaders, gloves = remote_sources(remote, mode)
     return leaders, gloves, [remote.run], remote
 
@@ -100,13 +100,23 @@ async def run_daemon(args: argparse.Namespace) -> dict:
         daemon, args.record, args.fps, args.record_task, trials, by_trials, cameras,
         {name: camera.size for name, camera in setup.cameras.items()},
     )  # fmt: skip
+    path = None
     if args.control_socket != "off":
         path = default_path() if args.control_socket is None else Path(args.control_socket)
         attach_control_socket(daemon, trials, path, _listening)
     if remote is not None:
         remote.attach(daemon, cameras, 1.0 / setup.glove.map.rate_hz, trials=trials)
-        print(f"sparkd: {mode.value}: open the viewer at {remote.signalling.invitation}",
-              file=sys.stderr, flush=True)  # fmt: skip
+        # The tokens made at start go beside the control socket; the URL holding them only to
+        # a person's terminal, never to a log (the journal under systemd).
+        signalling, folder = remote.signalling, runtime_dir() if path is None else path.parent
+        files = attach_token_files(daemon, signalling, folder)
+
+        async def invite() -> None:  # once the server listens, at the port it took
+            await signalling.listening.wait()
+            where = signalling.invitation if sys.stderr.isatty() else signalling.directions(files)
+            print(f"sparkd: {mode.value}: open the viewer at {where}", file=sys.stderr, flush=True)
+
+        daemon.add_service(invite)
     sinks = await attach_service(daemon, loaded, args.config, load_setup, ur_arms=arms,
                                  remote=remote, cameras=cameras, recorder=recorder)  # fmt: skip
     if args.status:

@@ -11,17 +11,19 @@ import sys
 from pathlib import Path
 
 from sparkd.setup.config import CONFIGS, ConfigError, load_setup
+from sparkd.setup.modes import Mode
+from sparkd.wiring.leaders import PERSONS_LEADER, check_attended, from_operator
 
 UNIT = "sparkd.service"
 
 
 def unit_text(args: argparse.Namespace) -> str:
-    """The unit file for `args`; the setup must load."""
+    """The unit file for `args`; the setup must load, and a local mode's leader be a person's."""
     config = args.config.resolve()
     load_setup(config)  # a setup that does not load would fail every start
     executable = Path(sys.executable).parent / "sparkd"
     writable = [config.parent, *([] if args.record is None else [args.record.resolve()])]
-    extra = ["--mode", args.mode, "--backend", args.backend]
+    extra = ["--mode", args.mode, "--backend", args.backend, *_leader(args)]
     if args.record is not None:
         extra += ["--record", str(args.record.resolve())]
     fields = {
@@ -35,6 +37,24 @@ def unit_text(args: argparse.Namespace) -> str:
     for key, value in fields.items():
         text = text.replace(key, value)
     return text
+
+
+def _leader(args: argparse.Namespace) -> list[str]:
+    """The service's `--leader` option: in the local mode a person's leader, required (a
+    service is never unattended, whatever its backend); in a remote mode none (the
+    operator's)."""
+    mode = Mode(args.mode)
+    if mode.remote:
+        if args.leader is not None:
+            raise from_operator(mode)
+        return []
+    if args.leader is None:
+        raise ConfigError(
+            f"--mode local needs --leader: the arms the service moves follow a person's leader "
+            f"(--leader {PERSONS_LEADER})"
+        )
+    check_attended(args.leader, "in a service moves the arms", None)
+    return ["--leader", args.leader]
 
 
 def install_unit(args: argparse.Namespace) -> str:

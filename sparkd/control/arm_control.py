@@ -3,6 +3,8 @@
 `ArmControl.command` is the only code that moves an arm: whatever the follower requests, the
 guard's output is what is sent, and what is sent is what telemetry records and the tick's
 `ArmSnapshot` publishes. `ArmControl.halt` is the only other command: it brings the arm to rest.
+`ArmControl.lead` is the only way to change what the arm follows, and a change always waits for a
+fresh press of the arm's pedal.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers.gripper_map import GripperMap
-from controllers.guard import ArmGuard, ArmMode, GuardInput, GuardOutput
+from controllers.guard import ArmGuard, ArmMode, GuardInput, GuardOutput, SafetyStop
 from controllers.leader_check import LeaderRange, sample_fault
 from drivers.base import Arm, ArmState, Gripper, LeaderArm, LeaderSample, SafetyMode
 from sparkd.control.followers import FollowInput
@@ -25,6 +27,17 @@ from sparkd.control.telemetry import STOPS, ArmTelemetry
 from sparkd.timing.clock import Clock
 
 log = logging.getLogger(__name__)
+
+SAFETY_STOPS = {
+    SafetyMode.PROTECTIVE_STOP: SafetyStop.PROTECTIVE_STOP,
+    SafetyMode.RECOVERY: SafetyStop.RECOVERY,
+    SafetyMode.SAFEGUARD_STOP: SafetyStop.SAFEGUARD_STOP,
+    SafetyMode.SYSTEM_EMERGENCY_STOP: SafetyStop.SYSTEM_EMERGENCY_STOP,
+    SafetyMode.ROBOT_EMERGENCY_STOP: SafetyStop.ROBOT_EMERGENCY_STOP,
+    SafetyMode.VIOLATION: SafetyStop.VIOLATION,
+    SafetyMode.FAULT: SafetyStop.FAULT,
+}
+"""The guard's stop for each UR safety status; normal and reduced have none (the arm moves)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,7 +78,7 @@ class ArmControl:
     ) -> None:
         """`leader_range`: what a plausible sample of `leader` is (`controllers.leader_check`)."""
         self.name = name
-        self.leader = leader
+        self._leader = leader
         self.guard = guard
         self.arm = arm
         self.gripper = gripper
@@ -90,7 +103,7 @@ class ArmControl:
         """The newest plausible leader sample and the arm state at host time `now_s` [s]; an
         implausible sample is counted and dropped, and the last good one ages instead."""
         began = time.perf_counter()
-        sample = self._checked(self.leader.latest(), now_s)
+        sample = self._checked(self._leader.latest(), now_s)
         age_s = np.inf if sample is None else now_s - sample.host_time_s
         return Reading(sample, self.arm.state(), age_s, began)
 
@@ -124,14 +137,14 @@ class ArmControl:
         """Guard the follower's request, send what the guard allows, record it and publish the
         tick's snapshot (`blend_ratio`: the follower's M for this arm, where it has one)."""
         sample, state = reading.sample, reading.state
-        homing = self.leader if isinstance(self.leader, HomingLeader) else None
+        homing = self._leader if isinstance(self._leader, HomingLeader) else None
         was = self.guard.mode
         out = self.guard.step(
             now_s,
             GuardInput(
                 q=state.q,
                 state_time_s=state.timestamp_s,
-                protective_stop=state.safety_mode is SafetyMode.PROTECTIVE_STOP,
+                safety_stop=SAFETY_STOPS.get(state.safety_mode),
                 q_target=None if sample is None else sample.q,
                 leader_age_s=reading.age_s,
                 leader_ok=sample is not None and not sample.errors,
@@ -154,8 +167,8 @@ class ArmControl:
         changed = self.telemetry.record(state, sent_age_s, out)
         if homing is not None and homing.arrived and not (sample is not None and sample.pedal):
             # Home, pedal up: the operator's leader drives again after the next press.
-            self.leader, homing = homing.leader, None
-            self._good = self._bad = None
+            self.lead(homing.leader)
+            homing = None
             log.warning("%s: home; the leader drives again once the pedal is pressed", self.name)
         if changed:
             self._log_change(out, enabled)
@@ -178,17 +191,33 @@ class ArmControl:
         why = f": {out.reason}" if out.reason else ""
         log.log(level, "%s: %s%s", self.name, out.mode.value, why, extra={"arm": self.name})
 
-    def home(self, home_q: np.ndarray, speed_rad_s: float, clock: Clock) -> bool:
-        """Take the way from where the arm is to `home_q` as the leader, hold-to-run: the
-        operator's pedal (released, then pressed) engages it, and it moves only while the
-        pedal is held; the operator's leader takes over again once the arm is home and the
-        pedal is up. False if the arm is homing already."""
-        if isinstance(self.leader, HomingLeader):
-            return False
-        self.leader = HomingLeader(self.leader, self.arm.state().q, home_q, speed_rad_s, clock,
-                                   lambda: self.guard.mode is ArmMode.ENGAGED)  # fmt: skip
+    @property
+    def leader(self) -> LeaderArm:
+        """What the arm follows; only `lead` changes it."""
+        return self._leader
+
+    def lead(self, leader: LeaderArm) -> None:
+        """Make `leader` what the arm follows from the next tick. The arm holds until its pedal
+        has been released and pressed again (`ArmGuard.new_leader`), whoever asks and whatever
+        the pedal does meanwhile: a new leader never takes over a hold."""
+        self._leader = leader
         self._good = self._bad = None
-        log.warning("%s: homing: hold the pedal to move home", self.name)
+        self.guard.new_leader()
+
+    def following(self) -> bool:
+        """The arm follows its leader (the guard is engaged): what a stand-in leader advances on."""
+        return self.guard.mode is ArmMode.ENGAGED
+
+    def home(self, home_q: np.ndarray, speed_rad_s: float, clock: Clock) -> bool:
+        """Take the way from where the arm is to `home_q` as the leader, hold-to-run: a fresh
+        press of the operator's pedal (`lead`) engages it, and it moves only while the pedal
+        is held; the operator's leader takes over again once the arm is home and the pedal is
+        up. False if the arm is homing already."""
+        if isinstance(self._leader, HomingLeader):
+            return False
+        self.lead(HomingLeader(self._leader, self.arm.state().q, home_q, speed_rad_s, clock,
+                               self.following))  # fmt: skip
+        log.warning("%s: homing: release the pedal, then hold it to move home", self.name)
         return True
 
     def halt(self, decel_rad_s2: float) -> None:

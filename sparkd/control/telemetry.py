@@ -15,7 +15,8 @@ from sparkd.timing.stats import Samples
 MOVING = (ArmMode.ALIGNING, ArmMode.ENGAGED)
 """The modes in which an arm follows its leader."""
 STOPS = (ArmMode.STOPPED, ArmMode.PROTECTIVE_STOP)
-"""The modes an arm is stopped in: by its guard (an input it could not trust) or its controller."""
+"""The modes an arm is stopped in: by its guard (an input it could not trust, or any safety stop
+of its controller, the cause named: "safeguard stop") or by its controller's protective stop."""
 _FIGURE = re.compile(r"-?\d+(\.\d+)?")
 
 

@@ -12,6 +12,10 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from sparkd.recording.lerobot_dataset import DATA_PATH, EPISODES_FILE
+from sparkd.setup.config import ConfigError
+
+FPS_RANGE = (1, 100)
+"""The frame rates a dataset may have, as `sparkd run --fps` records them."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,7 +39,12 @@ class DatasetView:
 
     def __init__(self, root: Path) -> None:
         self.root = root
-        self.info = json.loads((root / "meta" / "info.json").read_text())
+        info = root / "meta" / "info.json"
+        self.info = json.loads(info.read_text())
+        fps, (low, high) = self.info.get("fps"), FPS_RANGE
+        if type(fps) is not int or not low <= fps <= high:
+            raise ConfigError(f"{info}: fps: must be a whole number of frames per second in "
+                              f"[{low}, {high}] (got {fps!r})")  # fmt: skip
         rows = pq.read_table(root / EPISODES_FILE).to_pylist()
         self.episodes = rows[: self.info["total_episodes"]]
 

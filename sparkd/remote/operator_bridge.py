@@ -1,8 +1,10 @@
 """`sparkd operator`: the operator's side of a remote session, beside the SPARK arms and gloves.
 
-It dials the robot's `POST /offer` as the operator, sends the leaders' new samples on `leader`
-(at most `rate_hz`, only into an idle channel), drives the gloves from `haptics`, beats on
-`events`, and reconnects when the robot falls silent (docs/architecture.md, "Remote operation").
+It asks the robot what it drives where told to vet it (an automatic leader drives only a
+simulated robot unless the run is unattended), dials the robot's `POST /offer` as the operator,
+sends the leaders' new samples on `leader` (at most `rate_hz`, only into an idle channel),
+drives the gloves from `haptics`, beats on `events`, and reconnects when the robot falls silent
+(docs/architecture.md, "Remote operation").
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import contextlib
 import enum
 import logging
 import ssl
+from collections.abc import Callable
 from urllib.parse import urlsplit
 
 import aiohttp
@@ -40,7 +43,8 @@ from drivers.wire.channel_messages import (
 from sparkd.remote.peer_client import negotiate
 from sparkd.remote.peer_session import idle, open_channels, peer_connection
 from sparkd.setup.config import ConfigError
-from sparkd.setup.remote_params import RemoteParams, is_loopback
+from sparkd.setup.hosts import is_loopback
+from sparkd.setup.remote_params import RemoteParams
 from sparkd.timing.clock import Clock, now_us
 from sparkd.timing.loop import Loop
 
@@ -72,10 +76,13 @@ class OperatorBridge:
         link_timeout_s: float = 1.0,
         backoff_s: tuple[float, float] = (0.5, 5.0),
         params: RemoteParams | None = None,
+        vet_robot: Callable[[str], None] | None = None,
     ) -> None:
         """`params`: the operator's `[remote]` table, for its ICE servers, transport policy and
         TLS authority (the robot's own may differ: each end reaches the TURN server its own
-        way). A ConfigError for a URL that is not http(s), or plain http off loopback."""
+        way). `vet_robot`: given what the robot drives before each session ("sim", "ur", or ""
+        from a robot that does not say), it may refuse with a ConfigError, which ends `run`.
+        A ConfigError for a URL that is not http(s), or plain http off loopback."""
         self.url, self.token = url.rstrip("/"), token
         self.params = params if params is not None else RemoteParams()
         _check_robot_url(self.url, self.params.allow_plain_http)
@@ -86,6 +93,7 @@ class OperatorBridge:
         except (OSError, ssl.SSLError) as e:
             raise ConfigError(f"[remote] tls_ca_file {self.params.tls_ca_file}: {e}") from None
         self.leaders, self.gloves, self.clock = leaders, gloves, clock
+        self.vet_robot = vet_robot
         self.rate_hz, self.link_timeout_s, self.backoff_s = rate_hz, link_timeout_s, backoff_s
         self.state = LinkState.DOWN
         self.sent = 0
@@ -138,6 +146,9 @@ class OperatorBridge:
 
     async def _session(self) -> None:
         self.state = LinkState.CONNECTING
+        tls = self._tls if self.url.startswith("https:") else None
+        if self.vet_robot is not None:
+            self.vet_robot(await self._robot_backend(tls))
         pc = peer_connection(self.params)
         channels = open_channels(pc)
         opened = asyncio.Event()
@@ -147,7 +158,6 @@ class OperatorBridge:
         channels["events"].on("message", self._event)
         self._events = channels["events"]
         try:
-            tls = self._tls if self.url.startswith("https:") else None
             await negotiate(pc, self.url, "operator", self.token, tls)
             await asyncio.wait_for(opened.wait(), 10.0)
             self.state, self.connects = LinkState.UP, self.connects + 1
@@ -157,6 +167,22 @@ class OperatorBridge:
         finally:
             self._events = None
             await pc.close()
+
+    async def _robot_backend(self, tls: ssl.SSLContext | None) -> str:
+        """What the robot drives, from its `GET /viewer/config.json`: "sim", "ur", or "" where
+        it does not say (an older robot). A robot that does not answer is a ConnectionError,
+        tried again like a failed offer."""
+        async with aiohttp.ClientSession() as http, http.get(
+            self.url + "/viewer/config.json", ssl=tls if tls else True,
+            timeout=aiohttp.ClientTimeout(total=10.0),
+        ) as reply:  # fmt: skip
+            if reply.status != 200:
+                raise ConnectionError(f"the robot's viewer config: {reply.status} {reply.reason}")
+            try:
+                said = (await reply.json()).get("backend")
+            except (ValueError, AttributeError, aiohttp.ContentTypeError) as e:
+                raise ConnectionError(f"the robot's viewer config is not one: {e}") from e
+        return said if isinstance(said, str) else ""
 
     async def _stream(self, channels: dict) -> None:
         """Send samples and beat until the robot goes quiet."""

@@ -3,6 +3,8 @@
 `leader` (id 0) and `haptics` (id 1) unordered without retransmits, `events` (id 2) reliable,
 negotiated out of band so no open handshake delays them. A viewer only watches: what it sends
 on `leader`, and any event but a heartbeat or (`viewer_estop`) an e-stop, is counted and dropped.
+Each session's events share one token bucket (`event_burst`, `event_rate_per_s`): past it an
+event is counted and dropped, but never an e-stop that would stop anything.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from aiortc import (
 from drivers.wire.channel_events import EStop, Event, Heartbeat, decode_event, encode_event
 from drivers.wire.channel_messages import MessageError
 from sparkd.remote import aiortc_patches
+from sparkd.remote.rate_limit import RateLimit
 from sparkd.remote.video_track import CameraTrack
 from sparkd.setup.remote_params import RemoteParams
 from sparkd.timing.clock import Clock, now_us
@@ -84,10 +87,13 @@ class PeerSession:
         on_leader: Callable[[bytes | str], None],
         on_event: Callable[[PeerSession, Event], None],
         on_bad_event: Callable[[], None] = lambda: None,
+        on_over_limit: Callable[[], None] = lambda: None,
+        estop_held: Callable[[], bool] = lambda: False,
     ) -> None:
-        """`clock`: the daemon's, for when the peer was last heard and the heartbeat answers;
-        `on_bad_event`: counts a malformed event (the server keeps the count past the
-        session)."""
+        """`clock`: the daemon's, for when the peer was last heard, the heartbeat answers and
+        the rate limit; `on_bad_event`, `on_over_limit`: count a malformed event and one past
+        the rate limit (the server keeps the counts past the session); `estop_held`: every arm
+        is held by an e-stop already, so another would change nothing."""
         self.role = role
         self.clock = clock
         self.viewer_estop = params.viewer_estop
@@ -96,6 +102,8 @@ class PeerSession:
         self.refused_control = 0
         """Messages a viewer sent on `leader`, and events other than heartbeats and the e-stops
         it may send: dropped."""
+        self.over_limit = 0
+        """Events past this session's rate limit: dropped."""
         self.last_heartbeat_us: int | None = None
         self.video: dict[str, CameraTrack] = {}
         """The camera tracks this peer receives, by camera, in its offer's video sections'
@@ -106,6 +114,11 @@ class PeerSession:
         self._on_event = on_event
         self._on_leader = on_leader
         self._on_bad_event = on_bad_event
+        self._on_over_limit = on_over_limit
+        self._estop_held = estop_held
+        self._events = RateLimit(clock, params.event_rate_per_s, params.event_burst)
+        self._log_lines = RateLimit(clock, 1.0, 1)
+        """At most one line a second about what this peer sent that was dropped."""
         self.heard_s = clock.now()
         """When this peer last sent anything (`clock.now()`) [s]."""
         leader = self.channels["leader"]
@@ -143,7 +156,19 @@ class PeerSession:
             event = decode_event(data)
         except MessageError as e:
             self._on_bad_event()
-            log.info("%s: dropped an event: %s", self.role.value, e)
+            if self._log_lines.take():
+                log.info("%s: dropped an event: %s", self.role.value, e)
+            return
+        # An e-stop past the limit still goes through unless every arm is held by one already:
+        # a limit may drop repeats, never the stop that stops something.
+        stops = isinstance(event, EStop) and not self._estop_held()
+        if not self._events.take() and not stops:
+            self.over_limit += 1
+            self._on_over_limit()
+            if self._log_lines.take():
+                log.info("%s: events past the rate limit dropped: %d so far (%d at once, "
+                         "then %g/s)", self.role.value, self.over_limit, self._events.burst,
+                         self._events.rate_per_s)  # fmt: skip
             return
         if isinstance(event, Heartbeat):
             self.last_heartbeat_us = event.t_us

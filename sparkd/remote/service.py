@@ -58,7 +58,7 @@ class RemoteSide:
         viewer: ViewerConfig | None = None,
     ) -> None:
         """`virtual_leader`: the robot is simulated, so the viewer page may offer an operator
-        its sliders; `viewer`: the arms as the page shows them."""
+        its sliders; `viewer`: the robot's backend and the arms as the page shows them."""
         self.mode = mode
         self.arms = arms
         self.virtual_leader = virtual_leader
@@ -114,6 +114,7 @@ class RemoteSide:
             "viewer_estops": self.estops[Role.VIEWER],
             "operator_changes": signalling.operator_changes,
             "bad_events": signalling.bad_events,
+            "events_over_limit": signalling.events_over_limit,
             "haptics_sent": self.haptics_sent,
             "haptics_skipped": self.haptics_skipped,
             "offers_refused": {str(k): v for k, v in sorted(signalling.refused.items())},

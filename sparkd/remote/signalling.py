@@ -11,6 +11,7 @@ import asyncio
 import collections
 import hmac
 import logging
+import os
 import secrets
 import ssl
 from collections.abc import Awaitable, Callable
@@ -26,9 +27,11 @@ from drivers.base import Camera
 from drivers.remote.leader import RemoteLeaders
 from drivers.wire.channel_events import Event
 from sparkd.remote.peer_session import PeerSession, Role
+from sparkd.remote.rate_limit import RateLimit
 from sparkd.remote.video_track import CameraTrack, install_senders, prefer_codec
 from sparkd.setup.config import ConfigError
-from sparkd.setup.remote_params import RemoteParams, is_loopback, is_wildcard
+from sparkd.setup.hosts import is_wildcard, known_hosts, url_host
+from sparkd.setup.remote_params import RemoteParams
 from sparkd.timing.clock import Clock
 
 if TYPE_CHECKING:
@@ -48,11 +51,20 @@ SECURITY_HEADERS = {
     "X-Frame-Options": "DENY",
     "X-Content-Type-Options": "nosniff",
 }
-MAX_OFFER_BYTES = 64 * 1024
-"""The largest offer body taken [bytes]; a browser's offer with video is ~5 kB."""
-LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
-MAX_TRACKED_ADDRESSES = 1024
-"""Client addresses the rate limit keeps before it forgets those that are back to full."""
+MAX_OFFER_BYTES = 32 * 1024
+"""The largest offer body taken [bytes]. The viewer page's own offer from Chromium 156 (four
+video sections and the data channel's, two candidates each) is 22.7 kB: the rest leaves room
+for 111 more candidates (docs/protocol.md, "Signalling security")."""
+MAX_OFFER_LINES = 1024
+"""The most lines an offer's SDP may have (that Chromium offer: 691). aiortc's parser, on the
+event loop, takes time in proportion to them (~6 ms for 800 on the 2-core development PC)."""
+MAX_OFFER_SECTIONS = 6
+"""The most media sections (`m=`) an offer may have: the page's five and one to spare. aiortc
+builds a transceiver for each on the event loop (~0.6 ms each on the 2-core development PC)."""
+MAX_SECTION_CANDIDATES = 32
+"""The most ICE candidates one media section may carry (that Chromium offer: 2). aiortc pairs
+each candidate of the bundle's first section with its own on the event loop, in time that grows
+faster than their number."""
 
 
 class Offer(BaseModel):
@@ -64,6 +76,24 @@ class Offer(BaseModel):
 def parse_offer(body: bytes) -> Offer:
     """The offer in `body` (JSON); ValidationError if it is not one."""
     return Offer.model_validate_json(body)
+
+
+def past_caps(sdp: str) -> tuple[int, str] | None:
+    """Why an offer's `sdp` is refused before any SDP parser sees it (HTTP status and one
+    line), or None: its lines, media sections and each section's candidates, counted as
+    aiortc's parser splits them (`str.splitlines`) and only by str methods, in C."""
+    lines = sdp.splitlines()
+    if len(lines) > MAX_OFFER_LINES:
+        return 413, f"an offer's SDP has {len(lines)} lines, at most {MAX_OFFER_LINES} allowed"
+    sections = "\n".join(["", *lines]).split("\nm=")[1:]
+    if len(sections) > MAX_OFFER_SECTIONS:
+        return 400, (f"an offer has {len(sections)} media sections (m=), at most "
+                     f"{MAX_OFFER_SECTIONS} allowed")  # fmt: skip
+    candidates = max((section.count("\na=candidate:") for section in sections), default=0)
+    if candidates > MAX_SECTION_CANDIDATES:
+        return 400, (f"an offer's media section has {candidates} candidates, at most "
+                     f"{MAX_SECTION_CANDIDATES} allowed")  # fmt: skip
+    return None
 
 
 class ViewerArm(BaseModel):
@@ -79,18 +109,24 @@ class ViewerArm(BaseModel):
 
 
 class ViewerConfig(BaseModel):
-    """`GET /viewer/config.json`: the arms of the bench, for the page's virtual leader."""
+    """`GET /viewer/config.json`: what the robot drives, and the arms of the bench for the
+    page's virtual leader."""
 
+    backend: Literal["sim", "ur"]
+    """The robot's arms: simulated, or real UR5e arms. `sparkd operator` drives a real robot
+    with an automatic leader only when told the run is unattended."""
     arms: list[ViewerArm]
+    """The virtual leader's arms: none on real arms, where the page offers no virtual leader."""
 
     @classmethod
-    def of(cls, setup: Setup) -> ViewerConfig:
-        """The arms of `setup`'s scene with the robot's joint limits."""
+    def of(cls, setup: Setup, backend: Literal["sim", "ur"] = "sim") -> ViewerConfig:
+        """The robot on `backend`; on the simulated bench the arms of `setup`'s scene with the
+        robot's joint limits."""
         low = [j.q_min_rad for j in setup.robot.joints]
         high = [j.q_max_rad for j in setup.robot.joints]
         arms = [ViewerArm(name=m.name, start_q_rad=list(m.start_q_rad), q_min_rad=low,
                           q_max_rad=high) for m in setup.scene.arms]  # fmt: skip
-        return cls(arms=arms)
+        return cls(backend=backend, arms=arms if backend == "sim" else [])
 
 
 def read_token(path: Path | None) -> str | None:
@@ -112,55 +148,16 @@ def read_token(path: Path | None) -> str | None:
     return token
 
 
-class RateLimit:
-    """A token bucket per client address: `burst` requests at once, then `rate_per_s`. An
-    address whose bucket is full again is forgotten once many are tracked, so a stream of new
-    addresses cannot grow the table without bound."""
-
-    def __init__(self, clock: Clock, rate_per_s: float, burst: int) -> None:
-        self.clock, self.rate_per_s, self.burst = clock, rate_per_s, burst
-        self._buckets: dict[str, tuple[float, float]] = {}
-        """Per address: the tokens left and when they were counted (`clock.now()`)."""
-
-    def take(self, address: str) -> bool:
-        """One request from `address`: False when its bucket is empty."""
-        now = self.clock.now()
-        left = self._level(address, now)
-        if left < 1:
-            return False
-        self._buckets[address] = (left - 1, now)
-        if len(self._buckets) > MAX_TRACKED_ADDRESSES:
-            for full in [a for a in self._buckets if self._level(a, now) >= self.burst]:
-                del self._buckets[full]
-        return True
-
-    def _level(self, address: str, now: float) -> float:
-        left, then = self._buckets.get(address, (self.burst, now))
-        return min(self.burst, left + (now - then) * self.rate_per_s)
-
-
-def url_host(name: str) -> str:
-    """A host name or address as a URL or a `Host` header writes it: IPv6 in brackets."""
-    bare = name.lower().removeprefix("[").removesuffix("]")
-    return f"[{bare}]" if ":" in bare else bare
-
-
-def known_hosts(params: RemoteParams, port: int) -> frozenset[str]:
-    """The `Host` header values (lower case) a request to this server may carry: each allowed
-    name with the port, and bare where the port is the scheme's default."""
-    names = set(params.allowed_hosts)
-    if not is_wildcard(params.host):
-        names.add(params.host)
-    if is_loopback(params.host):
-        names.update(LOOPBACK_NAMES)
-    default_port = 443 if params.tls_cert_file is not None else 80
-    hosts = set()
-    for name in names:
-        host = url_host(name)
-        hosts.add(f"{host}:{port}")
-        if port == default_port:
-            hosts.add(host)
-    return frozenset(hosts)
+def write_token(path: Path, token: str) -> None:
+    """`token` as the one line of a new file at `path` that only this user may read (0600), in
+    place of one an earlier run left; a ConfigError if it cannot be written."""
+    try:
+        path.unlink(missing_ok=True)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+        with os.fdopen(fd, "w", encoding="ascii") as file:
+            file.write(token + "\n")
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot write the token: {e.strerror}") from None
 
 
 class Signalling:
@@ -179,8 +176,9 @@ class Signalling:
         """`clock`: the daemon's (peers' silence, heartbeats, the rate limit); `on_event`:
         what to do with each peer's accepted events (heartbeats, e-stops);
         `cameras`: the videos a peer may ask for, one per video section of its offer, in this
-        order (the first the main view); `viewer`: the arms the page's
-        virtual leader offers (without it the page offers none). A ConfigError if a token file
+        order (the first the main view); `viewer`: the robot's backend and the arms the page's
+        virtual leader offers (without it the page offers none, and an operator bridge takes
+        the robot for real arms). A ConfigError if a token file
         is unreadable or both hold the same token."""
         self.params = params
         self.clock = clock
@@ -196,7 +194,7 @@ class Signalling:
                 f"{files[Role.VIEWER]} hold the same token: every viewer could drive"
             )
         self.generated = {role for role, token in read.items() if token is None}
-        """The roles whose token this server made (no file): `invitation` prints them."""
+        """The roles whose token this server made (no file): `save_generated` writes them."""
         self.tokens: dict[Role, str] = {
             role: token or secrets.token_urlsafe(32) for role, token in read.items()
         }
@@ -213,6 +211,8 @@ class Signalling:
         """Sessions closed because they did not connect within `connect_timeout_s`."""
         self.bad_events = 0
         """Malformed events from any peer, dropped."""
+        self.events_over_limit = 0
+        """Events from any peer past its session's rate limit, dropped."""
         self._hosts: frozenset[str] = frozenset()
         self._rate = RateLimit(clock, params.offer_rate_per_s, params.offer_burst)
         self._deadlines: set[asyncio.Task[None]] = set()
@@ -248,8 +248,9 @@ class Signalling:
 
     @property
     def invitation(self) -> str:
-        """What `sparkd run` prints: the page's URL with each token this server made (as
-        notebook servers do). A token from a file is its owner's to hand out: never printed."""
+        """What `sparkd run` prints on a terminal: the page's URL with each token this server
+        made (as notebook servers do). A token from a file is its owner's to hand out: never
+        printed."""
         if Role.VIEWER in self.generated:
             text = self.page_url(Role.VIEWER)
         else:
@@ -257,6 +258,28 @@ class Signalling:
         if Role.OPERATOR in self.generated:
             text += f"; to drive: {self.page_url(Role.OPERATOR)}"
         return text
+
+    def save_generated(self, folder: Path) -> dict[Role, Path]:
+        """Each token this server made into `folder`/ROLE.token (0600; `folder` private: the
+        daemon's runtime directory), where its owner takes it (`sparkd operator --token-file`
+        reads it) rather than from a log. The files by role."""
+        files = {role: folder / f"{role.value}.token" for role in Role if role in self.generated}
+        for role, path in files.items():
+            write_token(path, self.tokens[role])
+        return files
+
+    def directions(self, files: dict[Role, Path]) -> str:
+        """What `sparkd run` prints where its output may be kept (the journal, a file): the
+        page's URL and where each token is (`files`, from `save_generated`, or the setting's
+        file), never a token."""
+
+        def where(role: Role) -> str:
+            return str(files[role]) if role in files else f"{role.value}_token_file"
+
+        return (
+            f"{self.url}/#token=TOKEN with the viewer's token (in {where(Role.VIEWER)}); "
+            f"to drive, the operator's (in {where(Role.OPERATOR)}) and &role=operator"
+        )
 
     @property
     def serving(self) -> bool:
@@ -283,7 +306,9 @@ class Signalling:
             raise ConfigError(f"[remote] host/port: cannot listen on {where}: {e}") from None
         self._runner = runner
         self.port = runner.addresses[0][1]  # a restart binds the same port again
-        self._hosts = known_hosts(self.params, self.port)
+        default_port = 443 if self.params.tls_cert_file is not None else 80
+        self._hosts = known_hosts(self.params.host, self.params.allowed_hosts, self.port,
+                                  default_port)  # fmt: skip
         self.listening.set()
 
     async def close(self) -> None:
@@ -315,13 +340,17 @@ class Signalling:
         return web.FileResponse(VIEWER_DIR / "index.html")
 
     async def viewer_config(self, _: web.Request) -> web.Response:
-        """What the page needs of this robot: the virtual leader's arms (none unless the daemon
-        gave them) and whether a viewer's e-stop is honoured (the page shows the button)."""
-        arms = [] if self.viewer is None else self.viewer.model_dump()["arms"]
-        return web.json_response({"arms": arms, "viewer_estop": self.params.viewer_estop})
+        """What the page and the operator bridge need of this robot: its backend (absent unless
+        the daemon gave it), the virtual leader's arms (none unless the daemon gave them) and
+        whether a viewer's e-stop is honoured (the page shows the button)."""
+        viewer = {"arms": []} if self.viewer is None else self.viewer.model_dump()
+        return web.json_response({**viewer, "viewer_estop": self.params.viewer_estop})
 
     def _bad_event(self) -> None:
         self.bad_events += 1
+
+    def _over_limit(self) -> None:
+        self.events_over_limit += 1
 
     def _refuse(self, status: int, reason: str) -> web.Response:
         self.refused[status] += 1
@@ -365,6 +394,9 @@ class Signalling:
             offer = parse_offer(body)
         except ValidationError as e:
             return self._refuse(400, f"not an offer: {e.errors()[0]['msg']}")
+        refusal = past_caps(offer.sdp)
+        if refusal is not None:
+            return self._refuse(*refusal)
         if "\nm=application " not in offer.sdp:
             return self._refuse(400, "the offer has no data channel section (m=application)")
         if offer.role not in granted:
@@ -398,6 +430,8 @@ class Signalling:
             self.leaders.receive,
             self.on_event,
             self._bad_event,
+            self._over_limit,
+            lambda: self.leaders.held,
         )
         try:
             self._add_video(session, offer.sdp)

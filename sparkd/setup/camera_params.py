@@ -3,12 +3,17 @@ source the viewer can show and a recording stores as a video stream of its own."
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict
+
+from controllers.bounds import bounded
 
 CAMERA_NAME = r"^[a-z][a-z0-9_]{0,31}$"
 """A camera's name: the dataset's `observation.images.<name>` and the viewer's label."""
+
+Pixels = Annotated[int, bounded(16, 4096, "px")]
+"""A picture's width or height: 4K at most."""
 
 
 class CameraParams(BaseModel):
@@ -27,15 +32,15 @@ class CameraParams(BaseModel):
     input_format: str = "mjpeg"
     """What the V4L2 camera sends (FFmpeg's `input_format`): most USB cameras reach 720p30
     only as MJPEG; `yuyv422` for raw."""
-    size: tuple[int, int] = (640, 480)
+    size: tuple[Pixels, Pixels] = (640, 480)
     """Width and height of the pictures [px]."""
-    fps: float = Field(default=30.0, gt=0, le=60)
+    fps: Annotated[float, bounded(1.0, 60.0, "fps")] = 30.0
     shadows: bool = False
     """Scene cameras: draw shadows. Off by default: in software OpenGL they cost ~8× the rest
     of the picture."""
     reflections: bool = True
     """Scene cameras: draw the floor's reflections."""
-    multisample: int = Field(default=4, ge=0, le=16)
+    multisample: Annotated[int, bounded(0, 16)] = 4
     """Scene cameras: samples per pixel of the off-screen buffer (0 = no anti-aliasing)."""
 
 

@@ -6,6 +6,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
+import numpy as np
 import tomli_w
 from pydantic import (
     BaseModel,
@@ -16,14 +17,18 @@ from pydantic import (
     field_validator,
     model_validator,
 )
+from typing_extensions import TypedDict
 
+from controllers.bounds import bounded, positive
 from controllers.force import PRESET_NAMES, PRESETS, ForceParams
 from controllers.glove_map import GloveMapParams
 from controllers.gripper_map import GripperMapParams
 from controllers.guard import GuardParams
+from controllers.kinematics import DHChain
 from controllers.leader_calibration import CALIBRATION_VERSION, ArmCalibration, CalibrationFile
 from controllers.mirror import MirrorParams
-from controllers.robot_model import RobotModel
+from controllers.robot_model import JOINT_ANGLE, RobotModel
+from controllers.vectors import vector
 from drivers.scripted_leader import TrajectoryFile
 from drivers.ur.params import UrLinkParams
 from sim.operator_params import OperatorParams
@@ -50,11 +55,11 @@ class LeaderModel(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    scale: float = Field(gt=0)
+    scale: Annotated[float, positive(1.0)]
     """Leader link lengths over the follower's (SPARK: 1:2)."""
-    encoder_bits: int = Field(ge=8, le=16)
+    encoder_bits: Annotated[int, bounded(8, 16, "bits")]
     """Resolution of the joint encoders [bits]."""
-    reference_q_rad: Annotated[list[float], Field(min_length=6, max_length=6)]
+    reference_q_rad: vector(6, JOINT_ANGLE)
     """The pose a leader is held in while `sparkd calibrate` captures its offsets: the
     follower's home pose [rad]."""
 
@@ -75,9 +80,24 @@ class GloveParams(BaseModel):
 
     protocol: Literal["v1", "json"] = "v1"
     """sparkd's glove frames v1, or the published STM32 firmware's JSON."""
-    timeout_ms: int = Field(default=200, ge=1, le=255)
+    timeout_ms: Annotated[int, bounded(1, 255, "ms")] = 200
     """The glove stops its motors this long after the last frame (v1 only) [ms]."""
     map: GloveMapParams = GloveMapParams()
+
+
+def _overrides_of(model: type[BaseModel]) -> Any:
+    """The type of a table of some of `model`'s fields, each validated as `model` validates it
+    (so that a bad one is named at its own path), no other field allowed."""
+    fields = {
+        name: Annotated[(info.annotation, *info.metadata)] if info.metadata else info.annotation
+        for name, info in model.model_fields.items()
+    }
+    table = TypedDict(f"{model.__name__}Overrides", fields, total=False)  # type: ignore[operator]
+    table.__pydantic_config__ = ConfigDict(extra="forbid")  # type: ignore[attr-defined]
+    return table
+
+
+ForceOverrides = _overrides_of(ForceParams)
 
 
 class ForceConfig(BaseModel):
@@ -89,7 +109,7 @@ class ForceConfig(BaseModel):
     """Follow through the force controller instead of the mirror follower."""
     preset: str = "sparkd"
     """The parameter set to start from, a name in `controllers.force.PRESET_NAMES`."""
-    overrides: dict[str, float | bool | str] = {}
+    overrides: ForceOverrides = {}
     """Fields of `ForceParams` to change from the preset."""
 
     @field_validator("preset")
@@ -101,15 +121,13 @@ class ForceConfig(BaseModel):
 
     @model_validator(mode="after")
     def _overrides_are_valid(self) -> ForceConfig:
-        """A bad override is refused when the setup loads (so `sparkd check` names it), not
-        when the follower is built."""
+        """Overrides that clash with the preset (a ramp that no longer rises) are refused
+        when the setup loads (so `sparkd check` names them), not when the follower is built;
+        each override is already in its own range."""
         try:
             self.params()
         except ValidationError as e:
-            problems = "; ".join(
-                f"{'.'.join(map(str, err['loc'])) or 'the overrides'}: {err['msg']}"
-                for err in e.errors()
-            )
+            problems = "; ".join(err["msg"].removeprefix("Value error, ") for err in e.errors())
             raise ValueError(f"overrides of preset {self.preset!r}: {problems}") from None
         return self
 
@@ -123,9 +141,9 @@ class ControlParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    rate_hz: float = Field(default=500.0, gt=0, le=1000)
+    rate_hz: Annotated[float, bounded(100.0, 1000.0, "Hz")] = 500.0
     """Control tick rate [Hz]; 500 Hz is the UR5e controller's."""
-    status_hz: float = Field(default=2.0, gt=0, le=50)
+    status_hz: Annotated[float, bounded(0.1, 50.0, "Hz")] = 2.0
     """Refresh rate of the live status line [Hz]."""
 
 
@@ -168,6 +186,47 @@ class Setup(BaseModel):
         return self
 
     @model_validator(mode="after")
+    def _poses_within_the_joint_ranges(self) -> Setup:
+        """The leader's reference pose and each arm's start and home poses inside the robot's
+        joint ranges: an arm that starts outside them, or is sent home there, voids them."""
+        poses = [("leader.reference_q_rad", self.leader.reference_q_rad)]
+        for k, arm in enumerate(self.scene.arms):
+            poses.append((f"scene.arms[{k}].start_q_rad", arm.start_q_rad))
+            if arm.home_q_rad is not None:
+                poses.append((f"scene.arms[{k}].home_q_rad", arm.home_q_rad))
+        for where, q in poses:
+            for i, (angle, joint) in enumerate(zip(q, self.robot.joints, strict=True)):
+                if not joint.q_min_rad <= angle <= joint.q_max_rad:
+                    raise ValueError(
+                        f"{where}[{i}] = {angle:g} rad is outside robot.joints[{i}] "
+                        f"({joint.name}) q_min_rad … q_max_rad: allowed "
+                        f"[{joint.q_min_rad:g}, {joint.q_max_rad:g}] rad"
+                    )
+        return self
+
+    @model_validator(mode="after")
+    def _poses_above_the_table(self) -> Setup:
+        """Every frame of the DH chain, the TCP's included, above the table top (the TCP's
+        floor where that is lower) in the start and home poses: `home` drives the arm there,
+        and the simulated arm starts there."""
+        chain = DHChain(self.robot)
+        floor = self.scene.table.top_z_m - max(self.guard.tcp_floor_below_table_m, 0.0)
+        after = [f"after {j.name}" for j in self.robot.joints] + ["the TCP"]
+        for k, arm in enumerate(self.scene.arms):
+            for pose in ("start_q_rad", "home_q_rad"):
+                if (q := getattr(arm, pose)) is None:
+                    continue
+                z = [arm.base_pos_m[2] + p[2] for _, p in chain.walk(np.asarray(q))[1:]]
+                i = int(np.argmin(z))
+                if z[i] < floor:
+                    raise ValueError(
+                        f"scene.arms[{k}].{pose} puts DH frame {i + 1} ({after[i]}) of the "
+                        f"robot at z = {z[i]:g} m, under the table (scene.table.top_z_m, less "
+                        f"guard.tcp_floor_below_table_m): allowed z ≥ {floor:g} m"
+                    )
+        return self
+
+    @model_validator(mode="after")
     def _views_on_the_bench(self) -> Setup:
         views = ["front", *(f"{arm.name}/wrist" for arm in self.scene.arms)]
         for name, camera in self.cameras.items():
@@ -187,10 +246,19 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
 
 
-def _field_path(loc: tuple[int | str, ...]) -> str:
-    out = ""
-    for part in loc:
+def _field_path(loc: tuple[int | str, ...], data: object) -> str:
+    """`loc` as the file writes it, `goal.prop`: without the member tag pydantic puts in the
+    path of a discriminated union (`goal.handover.prop`), a step the file does not have."""
+    out, node = "", data
+    for k, part in enumerate(loc):
+        if isinstance(node, dict) and part not in node and k < len(loc) - 1:
+            continue
         out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+        if isinstance(node, dict):
+            node = node.get(part)
+        else:
+            inside = isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node)
+            node = node[part] if inside else None  # type: ignore[index]
     return out
 
 
@@ -201,9 +269,10 @@ def validate(model: type[M], data: dict[str, Any], path: Path) -> M:
     except ValidationError as e:
         lines = []
         for err in e.errors():
-            where = _field_path(err["loc"])
+            where = _field_path(err["loc"], data)
             # A model-level check names its fields and values itself; its input is the model.
-            value = "" if err["type"] == "missing" or not where else f" (got {err['input']!r})"
+            model_level = not where or isinstance(err["input"], dict)
+            value = "" if err["type"] == "missing" or model_level else f" (got {err['input']!r})"
             message = err["msg"].removeprefix("Value error, ")
             lines.append(f"{path}: {where + ': ' if where else ''}{message}{value}")
         raise ConfigError("\n".join(lines)) from None

@@ -3,13 +3,16 @@ and which ICE servers the peers use. They sit in the setup's `[remote]` table.""
 
 from __future__ import annotations
 
-import ipaddress
 from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from controllers.bounds import positive
+from controllers.bounds import bounded, positive
+from sparkd.setup.hosts import check_host_names, is_loopback, is_wildcard
+
+Kbps = Annotated[int, bounded(50, 20000, "kbit/s")]
+"""A video bit rate: aiortc's encoders work from a few tens of kbit/s to a few Mbit/s."""
 
 
 class IceServer(BaseModel):
@@ -30,7 +33,7 @@ class RemoteParams(BaseModel):
     host: str = "127.0.0.1"
     """Address the server binds; loopback by default. Any other needs TLS (or
     `allow_plain_http`), and a wildcard (`0.0.0.0`, `::`) needs `allowed_hosts`."""
-    port: int = Field(default=8080, ge=0, le=65535)
+    port: Annotated[int, bounded(0, 65535)] = 8080
     """The server's TCP port; 0 takes a free one (the tests), kept across restarts."""
     allowed_hosts: list[str] = []
     """Names or addresses (no port) clients may reach the server by, besides `host` itself and,
@@ -53,10 +56,16 @@ class RemoteParams(BaseModel):
     connect_timeout_s: Annotated[float, positive(300.0, "s")] = 15.0
     """A peer whose connection is not up this long [s] after its offer was answered is
     closed, and its slot freed: half-open offers cannot hold the server's sessions."""
-    offer_burst: int = Field(default=10, ge=1)
+    offer_burst: Annotated[int, bounded(1, 100)] = 10
     """Offers one client address may make at once; more within a short time get 429."""
-    offer_rate_per_s: float = Field(default=1.0, gt=0)
+    offer_rate_per_s: Annotated[float, positive(100.0, "1/s")] = 1.0
     """Offers per second [1/s] each client address gets back after its burst is spent."""
+    event_burst: Annotated[int, bounded(1, 1000)] = 20
+    """Events (heartbeats, e-stops, requests) one peer may send at once; more within a short
+    time are counted and dropped, except an e-stop while any arm is not yet held by one."""
+    event_rate_per_s: Annotated[float, positive(1000.0, "1/s")] = 10.0
+    """Events per second [1/s] each peer gets back after its burst is spent: five times what
+    the page and `sparkd operator` send (a heartbeat every 0.5 s, requests at a person's pace)."""
     takeover: bool = False
     """A second operator replaces the first instead of being refused (409)."""
     operator_silence_s: Annotated[float, positive(10.0, "s")] = 1.0
@@ -82,14 +91,14 @@ class RemoteParams(BaseModel):
     stale (a backlog after an outage, a packet held in a queue) [s]."""
     codec: Literal["VP8", "H264"] = "VP8"
     """The video codec peers receive."""
-    video_bitrate_kbps: tuple[int, int] | None = None
+    video_bitrate_kbps: tuple[Kbps, Kbps] | None = None
     """The range [kbit/s] the receiver's bandwidth estimate may move the encoder in; None keeps
     aiortc's (VP8 250–1500, H.264 500–3000). The encoder starts at the top of it. A narrow range
     on a steady LAN avoids VP8's encoder restarts (and their keyframe bursts) on every swing."""
-    keyframe_interval_s: float = Field(default=1.0, gt=0)
+    keyframe_interval_s: Annotated[float, positive(60.0, "s")] = 1.0
     """A keyframe at least this often [s], so a lost picture-loss report never freezes the
     video for long (aiortc's VP8 alone makes one every 100 s)."""
-    max_sessions: int = Field(default=8, ge=1)
+    max_sessions: Annotated[int, bounded(2, 64)] = 8
     """Peer connections at once, operator and viewers together; more are refused (503). One
     of them is the operator's: viewers get at most `max_sessions` − 1, so they can never keep
     the operator out."""
@@ -105,20 +114,15 @@ class RemoteParams(BaseModel):
     @field_validator("allowed_hosts")
     @classmethod
     def _names(cls, names: list[str]) -> list[str]:
-        for name in names:
-            bare = name.removeprefix("[").removesuffix("]")
-            if not bare or any(c in bare for c in "/ @") or (":" in bare and not _is_ip(bare)):
-                raise ValueError(f"allowed_hosts: {name!r} is not a host name or address "
-                                 "(without scheme or port)")  # fmt: skip
-        return names
+        return check_host_names(names)
 
     @model_validator(mode="after")
     def _safe(self) -> RemoteParams:
         if self.video_bitrate_kbps is not None:
             low, high = self.video_bitrate_kbps
-            if not 50 <= low <= high:
+            if low > high:
                 raise ValueError(f"video_bitrate_kbps {list(self.video_bitrate_kbps)}: "
-                                 "need 50 ≤ low ≤ high")  # fmt: skip
+                                 f"need low ≤ high, allowed [{low}, 20000] kbit/s")  # fmt: skip
         if (self.tls_cert_file is None) != (self.tls_key_file is None):
             raise ValueError("tls_cert_file and tls_key_file go together")
         if not is_loopback(self.host) and self.tls_cert_file is None and not self.allow_plain_http:
@@ -133,22 +137,3 @@ class RemoteParams(BaseModel):
         if self.ice_transport_policy == "relay" and not turn:
             raise ValueError("ice_transport_policy 'relay' needs a turn: server in ice_servers")
         return self
-
-
-def is_loopback(host: str) -> bool:
-    """`host` (a name or an address, IPv6 with or without brackets) is this machine only."""
-    bare = host.removeprefix("[").removesuffix("]")
-    return bare == "localhost" or (_is_ip(bare) and ipaddress.ip_address(bare).is_loopback)
-
-
-def is_wildcard(host: str) -> bool:
-    """Binding `host` listens on every address of the machine."""
-    return host == "" or (_is_ip(host) and ipaddress.ip_address(host).is_unspecified)
-
-
-def _is_ip(text: str) -> bool:
-    try:
-        ipaddress.ip_address(text)
-    except ValueError:
-        return False
-    return True

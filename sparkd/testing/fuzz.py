@@ -14,7 +14,14 @@ from collections.abc import Callable
 
 import numpy as np
 
-from controllers.guard import ArmGuard, ArmMode, GuardInput, GuardOutput, GuardParams
+from controllers.guard import (
+    MAX_ACCEL_RAD_S2,
+    ArmGuard,
+    ArmMode,
+    GuardInput,
+    GuardOutput,
+    GuardParams,
+)
 from controllers.leader_check import LeaderRange, sample_fault
 from controllers.robot_model import RobotModel
 from drivers.base import LeaderError
@@ -129,7 +136,7 @@ class GuardedLeader:
             GuardInput(
                 q=self.q,
                 state_time_s=now,
-                protective_stop=False,
+                safety_stop=None,
                 q_target=None if sample is None else sample.q,
                 leader_age_s=np.inf if sample is None else now - sample.host_time_s,
                 leader_ok=sample is not None and not sample.errors,
@@ -144,15 +151,24 @@ class GuardedLeader:
 
     def within_rules(self, out: GuardOutput) -> bool:
         """The output keeps the guard's rules against the previous one: finite, under the
-        speed limit, its step within the acceleration it carries; when not following, only
-        slowing, at most at the stop deceleration."""
+        speed limit; following, no joint faster by more than the following limit allows in a
+        tick, and every change within the acceleration it carries but a brake steeper than
+        ur-rtde's ceiling; when not following, only slowing, at most at the stop deceleration."""
         p = self.params
         qd = out.qd
         if not np.isfinite(qd).all() or (np.abs(qd) > np.array(p.speed_limit_rad_s) + 1e-9).any():
             return False
         step = np.abs(qd - self.last).max()
         if out.reason == "":
-            return out.mode in FOLLOWING and step <= out.accel_rad_s2 * PERIOD_S + 1e-9
+            steep = np.abs(qd - self.last) > out.accel_rad_s2 * PERIOD_S + 1e-9
+            brake = (np.abs(qd[steep]) < np.abs(self.last[steep])).all()
+            rise = (np.abs(qd) - np.abs(self.last)).max()
+            return (
+                out.mode in FOLLOWING
+                and rise <= p.accel_limit_rad_s2 * PERIOD_S + 1e-9
+                and out.accel_rad_s2 <= MAX_ACCEL_RAD_S2
+                and (not steep.any() or (brake and out.accel_rad_s2 == MAX_ACCEL_RAD_S2))
+            )
         slowing = (np.abs(qd) <= np.abs(self.last) + 1e-12).all()
         decel = out.accel_rad_s2
         return slowing and 0 < decel <= p.stop_decel_rad_s2 and step <= decel * PERIOD_S + 1e-9
@@ -241,7 +257,8 @@ async def fuzz_offers(n: int, seed: int = 0) -> FuzzCount:
     from sparkd.setup.remote_params import RemoteParams
     from sparkd.timing.clock import RealClock
 
-    params = RemoteParams(port=0, offer_burst=10**9, offer_rate_per_s=1e9)
+    # The offers' rate limit lifted past what a setup may set: the fuzz sends them flat out.
+    params = RemoteParams(port=0).model_copy(update={"offer_burst": 10**9, "offer_rate_per_s": 1e9})
     signalling = Signalling(params, RealClock(), RemoteLeaders(RealClock()))
     await signalling.start()
     rng = np.random.default_rng(seed)

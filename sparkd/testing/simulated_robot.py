@@ -39,7 +39,7 @@ async def simulated_robot(
     rest and the server closed at the end. For the benchmarks and the tests."""
     setup = for_mode(setup, mode)
     clock = RealClock()
-    remote = remote_side(setup, mode, clock, virtual_leader=True)
+    remote = remote_side(setup, mode, clock, "sim")
     leaders, gloves = remote_sources(remote, mode)
     daemon = build_sim(setup, clock, leaders, gloves, [remote.run])
     trials = attach_trials(daemon, mode, trials_file)

@@ -1,5 +1,7 @@
 """The robot PC's own control of a running daemon: trials and recovery over a Unix socket that
-only the daemon's user may open (`sparkd trial …` is its client).
+only the daemon's user may open (`sparkd trial …` is its client). It lives in the daemon's
+private runtime directory, and each end checks the other's user (SO_PEERCRED): neither a
+listener nor a client of another user is ever answered.
 
 One JSON line in, one JSON line out: a request is the events channel's `trial`, `recover` or
 `home` event (docs/protocol.md, "Events"), or `{"type": "status"}`; the answer is
@@ -12,7 +14,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
 import os
+import socket
+import stat
+import struct
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Literal
@@ -23,11 +29,16 @@ from drivers.wire.channel_events import Discard, Home, Recover, TrialCommand
 from drivers.wire.validation import first_error
 from sparkd.control.daemon import Daemon
 from sparkd.setup.config import ConfigError
+from sparkd.setup.runtime_dir import private_directory, runtime_dir
 from sparkd.trials.requests import carry_out
 from sparkd.trials.service import TrialError, Trials
 
+log = logging.getLogger(__name__)
+
 LINE_LIMIT = 4096
 """The longest request line [bytes]; a longer one is refused and the connection closed."""
+PEERCRED = struct.Struct("3i")
+"""SO_PEERCRED's `struct ucred`: pid, uid, gid (unix(7))."""
 
 
 class StatusRequest(BaseModel):
@@ -42,19 +53,28 @@ _REQUEST: TypeAdapter[SocketRequest] = TypeAdapter(SocketRequest)
 
 
 def default_path() -> Path:
-    """Where the daemon listens unless told: systemd's runtime directory for the service, else
-    the user's runtime directory, else one under /tmp named for the user."""
-    places = (("RUNTIME_DIRECTORY", "control.sock"), ("XDG_RUNTIME_DIR", "sparkd.sock"))
-    for variable, name in places:
-        folder = os.environ.get(variable)
-        if folder:
-            return Path(folder.split(":")[0]) / name
-    return Path(f"/tmp/sparkd-{os.getuid()}.sock")
+    """Where the daemon listens unless told: `control.sock` in its private runtime directory."""
+    return runtime_dir() / "control.sock"
+
+
+def peer_credentials(sock: socket.socket) -> tuple[int, int, int]:
+    """The pid, uid and gid of the process at the other end of the Unix socket `sock`, as the
+    kernel recorded them when it connected or listened (SO_PEERCRED)."""
+    raw = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, PEERCRED.size)
+    pid, uid, gid = PEERCRED.unpack(raw)
+    return pid, uid, gid
+
+
+def trusted(uid: int) -> bool:
+    """`uid` is this process's user, or root: the only users either end talks to."""
+    return uid in (os.getuid(), 0)
 
 
 class ControlSocket:
     """Answers requests on `path` for `trials` and `daemon`; `run()` is its daemon service,
-    which calls `on_listening` once it listens."""
+    which calls `on_listening` once it listens. A setting error at once, before the daemon
+    starts: a folder that is not private (made if missing), or anything at `path` but a socket
+    of this user's (left as it is). Nobody else can change either later."""
 
     def __init__(
         self,
@@ -63,6 +83,8 @@ class ControlSocket:
         daemon: Daemon,
         on_listening: Callable[[Path], None] = lambda _: None,
     ) -> None:
+        private_directory(path.parent, f"--control-socket {path}")
+        _check_ours(path)
         self.path, self.trials, self.daemon = path, trials, daemon
         self.on_listening = on_listening
         self.listening = asyncio.Event()
@@ -90,6 +112,15 @@ class ControlSocket:
             self.path.unlink(missing_ok=True)
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        pid, uid, _ = peer_credentials(writer.get_extra_info("socket"))
+        if not trusted(uid):
+            log.warning("control socket: refused a client of uid %d (pid %d): only the "
+                        "daemon's user (uid %d) and root may use it",
+                        uid, pid, os.getuid())  # fmt: skip
+            refusal = {"ok": False, "error": f"uid {uid} may not use this daemon's socket"}
+            writer.write((json.dumps(refusal) + "\n").encode())
+            writer.close()
+            return
         try:
             while line := await reader.readline():
                 writer.write((json.dumps(self.answer(line)) + "\n").encode())
@@ -119,6 +150,21 @@ class ControlSocket:
         return {"arms": arms, "trial": None if trial is None else trial.model_dump()}
 
 
+def _check_ours(path: Path) -> None:
+    """Nothing at `path`, or a socket of this user's (a stale one is replaced); anything else is
+    never removed: a setting error."""
+    try:
+        info = path.lstat()
+    except FileNotFoundError:
+        return
+    where = f"--control-socket {path}"
+    if info.st_uid != os.getuid():
+        raise ConfigError(f"{where}: owned by uid {info.st_uid}, not this user (uid "
+                          f"{os.getuid()}): refused, left as it is")  # fmt: skip
+    if not stat.S_ISSOCK(info.st_mode):
+        raise ConfigError(f"{where}: not a socket: refused, left as it is")
+
+
 async def _answers(path: Path) -> bool:
     if not path.exists():
         return False
@@ -138,6 +184,11 @@ async def ask(path: Path, request: dict[str, object]) -> dict[str, object]:
         reader, writer = await asyncio.open_unix_connection(path)
     except OSError as e:
         raise ConfigError(f"no daemon at {path} ({e.strerror}): is sparkd running?") from None
+    pid, uid, _ = peer_credentials(writer.get_extra_info("socket"))
+    if not trusted(uid):
+        writer.close()
+        raise ConfigError(f"{path}: the listener there runs as uid {uid} (pid {pid}), not "
+                          f"as this user (uid {os.getuid()}) or root: refused")  # fmt: skip
     try:
         writer.write((json.dumps(request) + "\n").encode())
         await writer.drain()

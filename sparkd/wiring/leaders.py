@@ -3,7 +3,8 @@
 `scripted:NAME` plays a built-in motion or a trajectory file; `serial[:PORTS]` opens SPARK arms
 (or gloves) on serial ports, PORTS being `left=PATH,right=PATH`, or bare paths taken as left
 then right, or nothing to use the setup's `[ports]`. A hardware leader runs only with a
-calibration file.
+calibration file. Only a SPARK arm is a person's hand: any other leader moves real arms only in
+a run declared unattended (docs/architecture.md, "Unattended motion").
 """
 
 from __future__ import annotations
@@ -27,8 +28,11 @@ from drivers.spark.glove import SerialGlove
 from drivers.spark.leader import SerialLeader
 from sparkd.control.daemon import Service
 from sparkd.setup.config import ConfigError, Setup, load_calibration, load_trajectory
+from sparkd.setup.modes import Mode
 from sparkd.timing.clock import Clock
 
+PERSONS_LEADER = "serial[:PORTS]"
+"""The leader spec of a person's hand, as the refusals name it."""
 BUILT_IN = ("demo", "push")
 """`scripted:demo` — both arms engage from 0.5 rad away and then move every joint;
 `scripted:push` — the left arm presses its gripper 3 cm into the table, the right one holds."""
@@ -44,6 +48,49 @@ def _hold(start_q: np.ndarray, pedal: bool) -> LeaderScript:
     return LeaderScript(
         q=lambda t: q.copy(), gripper=lambda t: 0.0, pedal=((0.5, math.inf),) if pedal else ()
     )
+
+
+def is_persons_hand(spec: str) -> bool:
+    """Whether the leader (or pedal) `spec` moves the arms only while a person holds it: a SPARK
+    arm on serial, its pedal under a foot. A script, a replay's held pedal, or any other
+    source moves them by itself."""
+    return spec.partition(":")[0] == "serial"
+
+
+def check_attended(
+    spec: str, where: str, unattended: bool | None, option: str = "--leader"
+) -> None:
+    """A ConfigError naming the choices unless `spec` is a person's hand or the run is declared
+    `unattended`. `where` says what `spec` would move ("on --backend ur moves real arms"): the
+    caller calls this only where the arms are not simulated. `unattended`: the command's
+    `--unattended`; None where the command has none (a service, a replay)."""
+    if is_persons_hand(spec) or unattended:
+        return
+    declare = "" if unattended is None else " or declare the run unattended (--unattended)"
+    raise ConfigError(
+        f"{option} {spec} {where} with no person's pedal: give a person's leader "
+        f"({option} {PERSONS_LEADER}){declare}"
+    )
+
+
+def from_operator(mode: Mode) -> ConfigError:
+    """The refusal of a local leader or glove in the remote `mode`, where the operator's lead."""
+    return ConfigError(f"--mode {mode.value} takes leaders and gloves from the operator")
+
+
+def local_leader(spec: str | None, backend: str, unattended: bool) -> str:
+    """The leader of a local run on `backend` (`--leader`, `--unattended`): the simulated bench
+    defaults to `scripted:demo`; real arms have no default and follow an automatic leader only
+    in a run declared unattended."""
+    if backend == "sim":
+        return spec or "scripted:demo"
+    if spec is None:
+        raise ConfigError(
+            f"--backend {backend} has no default leader: give a person's leader (--leader "
+            f"{PERSONS_LEADER}) or declare the run unattended (--leader scripted:NAME --unattended)"
+        )
+    check_attended(spec, f"on --backend {backend} moves real arms", unattended)
+    return spec
 
 
 def held_pedals(setup: Setup, clock: Clock) -> dict[str, LeaderArm]:

@@ -16,7 +16,6 @@ from sparkd.control.daemon import Daemon
 from sparkd.control.status import Sink
 from sparkd.recording.recorder import Recorder
 from sparkd.remote.service import RemoteSide
-from sparkd.remote.signalling import url_host
 from sparkd.service import metrics
 from sparkd.service.metrics_endpoint import MetricsEndpoint
 from sparkd.service.notify import Notifier
@@ -24,6 +23,7 @@ from sparkd.service.readiness import announce
 from sparkd.service.reload import Reloader
 from sparkd.service.watchdog import Watchdog
 from sparkd.setup.config import Setup
+from sparkd.setup.hosts import url_host
 from sparkd.timing.clock import RealClock
 
 

@@ -10,12 +10,15 @@ from sparkd.control.daemon import Daemon
 
 
 class Recorder:
-    """Keeps `(now_s, output, measured top joint speed)` for each tick of each arm."""
+    """Keeps `(now_s, output, measured top joint speed, joint angles)` for each tick of each
+    arm."""
 
     def __init__(self, daemon: Daemon) -> None:
         self.out: dict[str, list[tuple[float, GuardOutput]]] = {n: [] for n in daemon.controls}
         self.speed: dict[str, list[float]] = {n: [] for n in daemon.controls}
         """The arm's top joint speed as the tick read it [rad/s]."""
+        self.q: dict[str, list[np.ndarray]] = {n: [] for n in daemon.controls}
+        """The arm's joint angles as the tick read them [rad]."""
         self.targets: dict[str, dict[float, np.ndarray]] = {n: {} for n in daemon.controls}
         """By tick time: the leader's target the tick took (follower joints and gripper), where
         it had a sample."""
@@ -27,6 +30,7 @@ class Recorder:
                 out = command(now_s, reading, request, enabled, blend)
                 self.out[name].append((now_s, out))
                 self.speed[name].append(float(abs(reading.state.qd).max()))
+                self.q[name].append(reading.state.q.copy())
                 if (sample := reading.sample) is not None:
                     self.targets[name][now_s] = np.append(sample.q, sample.gripper)
                 return out
