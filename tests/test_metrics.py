@@ -1,6 +1,7 @@
 """The Prometheus endpoint: its text as Prometheus' own checker reads it, its counters
-moving with a scripted protective stop on the simulated bench, and who may reach it: requests
-under its own names only, and off loopback only where the setup says so."""
+moving with a scripted protective stop on the simulated bench and with an operator peer of
+`sparkd run`, and who may reach it: requests under its own names only, and off loopback only
+where the setup says so."""
 
 from __future__ import annotations
 
@@ -12,17 +13,23 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 import urllib.request
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
+from drivers.base import LeaderError
 from drivers.camera.test_pattern import TestPatternCamera
+from drivers.wire.channel_events import TrialCommand, encode_event
+from drivers.wire.channel_messages import LeaderArmSample, LeaderMessage, encode_leader
 from sparkd.cli.main import main
+from sparkd.remote.peer_session import Role
 from sparkd.service import metrics
-from sparkd.service.metrics import DaemonMetrics
+from sparkd.service.metrics import DaemonMetrics, PeerLabels
 from sparkd.service.metrics_endpoint import MetricsEndpoint
 from sparkd.setup.config import ConfigError, Setup
 from sparkd.setup.modes import Mode
@@ -32,6 +39,7 @@ from sparkd.testing.simulated_robot import simulated_robot
 from sparkd.timing.clock import RealClock
 from sparkd.wiring.leaders import make_leaders
 from sparkd.wiring.robot import build_sim
+from sparkd.wiring.trials import attach_trials
 from tests.support.configs import copy_configs
 from tests.support.peers import connect
 from tests.support.remote import token
@@ -39,6 +47,7 @@ from tests.support.ur import until
 
 SPARKD = str(Path(sys.executable).parent / "sparkd")
 Samples = dict[tuple[str, tuple[tuple[str, str], ...]], float]
+OPERATOR_TOKEN = "operator-token-of-the-metrics-test"
 
 
 async def scrape(port: int) -> str:
@@ -72,6 +81,23 @@ def samples(text: str) -> Samples:
             for family in text_string_to_metric_families(text) for s in family.samples}  # fmt: skip
 
 
+async def printed(stderr: asyncio.StreamReader, markers: tuple[str, ...]) -> dict[str, str]:
+    """What follows each of `markers` on the first line of `stderr` holding it."""
+    found: dict[str, str] = {}
+    while len(found) < len(markers):
+        line = (await asyncio.wait_for(stderr.readline(), 60.0)).decode()
+        assert line, f"the daemon ended before printing all of {markers}"
+        found |= {m: line.split(m, 1)[1].strip() for m in markers if m in line}
+    return found
+
+
+def leader_message(seq: int) -> bytes:
+    """A leader message of both arms, pedals up (nothing moves)."""
+    arm = LeaderArmSample((0.0,) * 6, 0.0, False, LeaderError.NONE, seq)
+    sent_us = time.monotonic_ns() // 1000
+    return encode_leader(LeaderMessage(seq, sent_us, {"left": arm, "right": arm}))
+
+
 def promtool(text: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(["promtool", "check", "metrics"], input=text, capture_output=True,
                           text=True, check=False)  # fmt: skip
@@ -83,7 +109,9 @@ async def test_the_metrics_pass_promtool_and_count_a_scripted_protective_stop(
 ) -> None:
     clock = RealClock()
     daemon = build_sim(setup, clock, make_leaders("scripted:demo", setup, clock)[0])
-    endpoint = MetricsEndpoint(DaemonMetrics(daemon), MetricsParams(port=0, refresh_s=0.1))
+    trials = attach_trials(daemon, Mode.LOCAL, None)
+    endpoint = MetricsEndpoint(DaemonMetrics(daemon, [metrics.trials(trials)]),
+                               MetricsParams(port=0, refresh_s=0.1))  # fmt: skip
     await endpoint.start()
     assert endpoint.port is not None
     daemon.add_service(endpoint.run)
@@ -91,22 +119,34 @@ async def test_the_metrics_pass_promtool_and_count_a_scripted_protective_stop(
     pstops = ("sparkd_arm_protective_stops_total", (("arm", "left"),))
     stops = ("sparkd_arm_stops_total", (("arm", "left"), ("cause", "protective stop")))
     engaged = ("sparkd_arm_mode", (("arm", "left"), ("sparkd_arm_mode", "engaged")))
+    running, paused = (("sparkd_trial_state", (("sparkd_trial_state", state),))
+                       for state in ("running", "paused"))  # fmt: skip
+    trial_stops = ("sparkd_trial_estops_total", (("arm", "left"), ("cause", "protective_stop")))
     daemon.start()
     try:
         await until(lambda: left.snapshot.engaged, 30.0, "the left arm engaged")
-        text, before = await scrape_until(endpoint.port, lambda s: s.get(engaged) == 1.0,
-                                          "a scrape showing the arm engaged")  # fmt: skip
+        trials.start("chess")
+        text, before = await scrape_until(
+            endpoint.port, lambda s: s.get(engaged) == 1.0 and s.get(running) == 1.0,
+            "a scrape showing the arm engaged in a running trial",
+        )  # fmt: skip
         checked = promtool(text)
         assert checked.returncode == 0 and checked.stdout + checked.stderr == "", checked.stderr
         assert before[pstops] == 0 and stops not in before
+        assert before[trial_stops] == 0 and before[paused] == 0
         assert before[("sparkd_control_ticks_total", ())] > 0
         left.arm.protective_stop()  # the scripted e-stop
         await until(lambda: left.snapshot.protective_stop, 5.0, "the guard saw the stop")
-        _, after = await scrape_until(endpoint.port, lambda s: s.get(pstops) == 1.0,
-                                      "a scrape counting the protective stop")  # fmt: skip
+        _, after = await scrape_until(
+            endpoint.port, lambda s: s.get(pstops) == 1.0 and s.get(trial_stops) == 1.0,
+            "a scrape counting the protective stop, in the trial too",
+        )  # fmt: skip
     finally:
         await daemon.shutdown()
     assert after[stops] == 1.0 and after[engaged] == 0.0
+    assert after[paused] == 1.0 and after[running] == 0.0  # the timer waits for the arm
+    right_stops = ("sparkd_trial_estops_total", (("arm", "right"), ("cause", "protective_stop")))
+    assert after[right_stops] == 0
     assert after[("sparkd_arm_mode", (("arm", "left"), ("sparkd_arm_mode", "protective_stop")))]
     ticks = ("sparkd_control_ticks_total", ())
     assert after[ticks] > before[ticks]
@@ -139,11 +179,15 @@ async def test_a_port_in_use_is_refused_naming_the_setting(setup: Setup) -> None
 
 @pytest.mark.promtool
 @pytest.mark.slow  # three software-rendered scene cameras start
-async def test_sparkd_run_serves_the_remote_link_camera_and_recording_metrics(
+async def test_sparkd_run_serves_the_remote_link_camera_recording_and_trial_metrics(
     tmp_path: Path,
 ) -> None:
+    tokens = tmp_path / "operator.token"
+    tokens.write_text(OPERATOR_TOKEN + "\n")
+    tokens.chmod(0o600)
+    remote = f'[remote]\nport = 0\noperator_token_file = "{tokens}"\n'
     endpoint = "[service.metrics]\nenabled = true\nport = 0\nrefresh_s = 0.2\n"
-    config = copy_configs(tmp_path, "[remote]\nport = 0\n" + endpoint)
+    config = copy_configs(tmp_path, remote + endpoint)
     proc = await asyncio.create_subprocess_exec(
         SPARKD, "run", "--config", str(config), "--mode", "remote-basic",
         "--record", str(tmp_path / "data"), "--duration", "120",
@@ -151,12 +195,8 @@ async def test_sparkd_run_serves_the_remote_link_camera_and_recording_metrics(
     )  # fmt: skip
     assert proc.stderr is not None
     try:
-        url = ""
-        while not url:
-            line = (await asyncio.wait_for(proc.stderr.readline(), 60.0)).decode()
-            assert line, "the daemon ended before its metrics endpoint listened"
-            url = line.split("metrics at ", 1)[1].strip() if "metrics at " in line else ""
-        port = int(url.rsplit(":", 1)[1].split("/")[0])
+        urls = await printed(proc.stderr, ("metrics at ", "open the viewer at "))
+        port = int(urls["metrics at "].rsplit(":", 1)[1].split("/")[0])
         front = ("sparkd_camera_frames_total", (("camera", "front"),))
         text, seen = await scrape_until(port, lambda s: s.get(front, 0) > 0,
                                         "the front camera's frames counted", 90.0)  # fmt: skip
@@ -167,12 +207,76 @@ async def test_sparkd_run_serves_the_remote_link_camera_and_recording_metrics(
         assert seen[("sparkd_recording_active", ())] == 0  # no arm engaged: no episode
         assert seen[("sparkd_recording_episodes_total", ())] == 0
         assert ("sparkd_camera_fps", (("camera", "left_wrist"),)) in seen
+        assert seen[("sparkd_trial_state", (("sparkd_trial_state", "idle"),))] == 1
+        assert not any(name.startswith("sparkd_remote_video_") for name, _ in seen)
+        text, seen = await operated(urls["open the viewer at "].split("/#", 1)[0], port)
+        checked = promtool(text)
+        assert checked.returncode == 0 and checked.stdout + checked.stderr == "", checked.stderr
     finally:
         if proc.returncode is None:
             proc.send_signal(signal.SIGTERM)
         stderr = (await asyncio.wait_for(proc.stderr.read(), 60.0)).decode()
         await proc.wait()
     assert proc.returncode == 0, stderr
+
+
+async def operated(robot_url: str, port: int) -> tuple[str, Samples]:
+    """An operator peer of the robot at `robot_url` sends a malformed leader message and event,
+    leader messages and a trial's start, and watches the video; the scrape of the metrics on
+    `port` that counts them: its text and samples."""
+    status, pc, channels = await connect(robot_url, "operator", OPERATOR_TOKEN, video=[])
+    assert status == 200 and pc is not None
+    bad_leader = ("sparkd_remote_leader_messages_dropped_total", (("reason", "bad"),))
+    bad_event = ("sparkd_remote_events_dropped_total", (("reason", "bad"),))
+    taken = ("sparkd_remote_leader_messages_total", ())
+    sent = ("sparkd_remote_haptics_messages_total", (("result", "sent"),))
+    running = ("sparkd_trial_state", (("sparkd_trial_state", "running"),))
+    video = (("camera", "front"), ("peer", "operator-0"))
+    frames = ("sparkd_remote_video_frames_total", video)
+    moved = (bad_leader, bad_event, taken, sent, running, frames)
+    try:
+        channels["leader"].send(b"\x00")
+        channels["events"].send("{")
+        for seq in range(1, 51):
+            channels["leader"].send(leader_message(seq))
+        channels["events"].send(encode_event(TrialCommand(action="start", task="chess")))
+        text, seen = await scrape_until(port, lambda s: all(s.get(k, 0) > 0 for k in moved),
+                                        "the operator's messages, video and trial counted",
+                                        60.0)  # fmt: skip
+    finally:
+        await pc.close()
+    assert seen[bad_leader] == seen[bad_event] == 1 and 0 < seen[taken] <= 50
+    assert seen[("sparkd_remote_operator_connected", ())] == 1
+    assert 0 <= seen[("sparkd_remote_video_fps", video)] < 100
+    assert seen[("sparkd_remote_events_dropped_total", (("reason", "over_limit"),))] == 0
+    assert seen[("sparkd_trial_state", (("sparkd_trial_state", "idle"),))] == 0
+    trial_stops = ("sparkd_trial_estops_total", (("arm", "left"), ("cause", "operator_estop")))
+    assert seen[trial_stops] == 0
+    assert {labels for name, labels in seen if name == "sparkd_remote_video_frames_total"} == {
+        video
+    }  # the one peer, of the one camera it asked for
+    return text, seen
+
+
+@dataclass(eq=False)
+class Peer:
+    """What `PeerLabels` reads of a peer session."""
+
+    role: Role
+    closed: bool = False
+
+
+def test_a_peer_label_is_its_role_and_the_smallest_index_free_while_it_lasts() -> None:
+    labels = PeerLabels()
+    operator, *viewers = [Peer(Role.OPERATOR)] + [Peer(Role.VIEWER) for _ in range(3)]
+    first = labels.of([operator, *viewers])
+    assert first[operator] == "operator-0"
+    assert sorted(first[v] for v in viewers) == ["viewer-0", "viewer-1", "viewer-2"]
+    kept = {v: first[v] for v in viewers}
+    gone, newcomer, successor = kept.popitem()[0], Peer(Role.VIEWER), Peer(Role.OPERATOR)
+    gone.closed = operator.closed = True
+    again = labels.of([operator, successor, *viewers, newcomer])
+    assert again == {successor: "operator-0", **kept, newcomer: first[gone]}
 
 
 def get_status(port: int, host: str) -> int:

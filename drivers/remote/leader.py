@@ -53,6 +53,8 @@ class RemoteLeaders:
         self.received = 0
         self.late = 0
         """Messages dropped because they came more than `max_delay_s` after their time."""
+        self.old = 0
+        """Messages dropped because a newer one of the connection came first."""
         self.delay_s: float | None = None
         """The newest accepted message's delay over the fastest delivery [s]."""
         self.estops = 0
@@ -80,6 +82,7 @@ class RemoteLeaders:
             self.late += 1
             return
         if not self.gate.accept(message.seq):
+            self.old += 1
             return
         self.received += 1
         self.delay_s = delay

@@ -118,7 +118,8 @@ async def run_daemon(args: argparse.Namespace) -> dict:
 
         daemon.add_service(invite)
     sinks = await attach_service(daemon, loaded, args.config, load_setup, ur_arms=arms,
-                                 remote=remote, cameras=cameras, recorder=recorder)  # fmt: skip
+                                 remote=remote, cameras=cameras, recorder=recorder,
+                                 trials=trials)  # fmt: skip
     if args.status:
         sinks.append(terminal(sys.stderr))
     if sinks:

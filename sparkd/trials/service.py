@@ -12,7 +12,7 @@ import logging
 import re
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Protocol
+from typing import Protocol, get_args
 
 from drivers.wire.channel_events import TrialStatus
 from sparkd.control.arm_control import ArmControl
@@ -61,6 +61,8 @@ class Trials:
         self.task_done: Callable[[], bool] | None = None
         """The simulated bench's check of `default_task` (asked every tick while a trial of
         it runs): done ends the trial as a success."""
+        self.estops = {(arm, cause): 0 for arm in controls for cause in get_args(EStopCause)}
+        """E-stops the trials recorded (one per arm stopped), by arm and cause."""
         self._stops = {name: c.snapshot.protective_stops for name, c in controls.items()}
         self._noted_s = 0.0
         self._writer = ThreadPoolExecutor(1, thread_name_prefix="trials-file")
@@ -116,8 +118,7 @@ class Trials:
         engaged = {n: c.telemetry.take_window_force() for n, c in self.controls.items()
                    if c.snapshot.engaged}  # fmt: skip
         if engaged:
-            trial.estop(engaged, cause, self.clock.now())
-            self._note(self.clock.now())
+            self._estop(trial, engaged, cause, self.clock.now())
 
     def tick(self, now_s: float) -> None:
         """Read each arm's snapshot (new protective stops, engagement, peak force), and end a
@@ -131,8 +132,7 @@ class Trials:
                 continue
             force = control.telemetry.take_window_force()
             if stopped:
-                trial.estop({name: force}, "protective_stop", now_s)
-                self._note(now_s)
+                self._estop(trial, {name: force}, "protective_stop", now_s)
             trial.observe(name, snap.engaged and not snap.homing, force, now_s)
         if trial is None:
             return
@@ -155,6 +155,15 @@ class Trials:
         """Every write asked for so far is on disk."""
         if self._last_write is not None:
             await asyncio.wrap_future(self._last_write)
+
+    def _estop(
+        self, trial: Trial, forces: dict[str, float], cause: EStopCause, now_s: float
+    ) -> None:
+        """`trial`'s e-stop of the arms of `forces`, counted and noted."""
+        trial.estop(forces, cause, now_s)
+        for arm in forces:
+            self.estops[(arm, cause)] += 1
+        self._note(now_s)
 
     def _note(self, now_s: float) -> None:
         self._noted_s = now_s

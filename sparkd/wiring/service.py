@@ -1,6 +1,6 @@
 """The daemon as a service, wired: the service manager's notifications and watchdog, the stall
 check, the Prometheus endpoint over what the run has (UR links, remote side, cameras,
-recording) and the reload on SIGHUP. docs/service.md says what each does."""
+recording, trials) and the reload on SIGHUP. docs/service.md says what each does."""
 
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ from sparkd.service.watchdog import Watchdog
 from sparkd.setup.config import Setup
 from sparkd.setup.hosts import url_host
 from sparkd.timing.clock import RealClock
+from sparkd.trials.service import Trials
 
 
 async def attach_service(
@@ -37,6 +38,7 @@ async def attach_service(
     remote: RemoteSide | None = None,
     cameras: Mapping[str, Camera] | None = None,
     recorder: Recorder | None = None,
+    trials: Trials | None = None,
 ) -> list[Sink]:
     """Everything of `docs/service.md` on `daemon`, before it starts; `loaded`: the setup as
     read from `path` (by `load`), for the reload. The sinks the status line should also go
@@ -55,6 +57,7 @@ async def attach_service(
             *([] if remote is None else [metrics.remote_link(remote)]),
             *([] if not cameras else [metrics.cameras(cameras)]),
             *([] if recorder is None else [metrics.recording(recorder)]),
+            *([] if trials is None else [metrics.trials(trials)]),
         ]
         refreshers = [] if remote is None else [remote.measure_round_trip]
         endpoint = MetricsEndpoint(metrics.DaemonMetrics(daemon, sources), params, refreshers)
