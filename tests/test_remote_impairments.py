@@ -18,6 +18,7 @@ from drivers.base import Arm, LeaderArm, LeaderSample
 from drivers.remote.leader import RemoteLeaders
 from drivers.wire.channel_messages import decode_leader
 from sim.udp_relay import Direction, Impairment, UdpRelay, through_relay
+from sparkd.control.arm_control import ArmControl
 from sparkd.control.daemon import Daemon
 from sparkd.remote.operator_bridge import LinkState, OperatorBridge
 from sparkd.remote.service import RemoteSide
@@ -207,6 +208,12 @@ def resting(daemon: Daemon) -> bool:
     return commanded and speed(daemon.controls["left"].arm) < AT_REST_RAD_S
 
 
+def stale_stops(control: ArmControl) -> int:
+    """The arm's stops for a stale leader so far, as its telemetry counted them."""
+    stops = control.telemetry.stops
+    return sum(n for cause, n in stops.items() if cause.startswith("leader stale"))
+
+
 def steady(remote: RemoteSide, period_s: float = 0.5) -> Callable[[], bool]:
     """A condition that holds once the left leader's samples have kept arriving, never 50 ms
     apart, for `period_s`."""
@@ -286,10 +293,14 @@ async def test_a_poor_link_drives_the_arm_and_a_blackout_stops_it_until_the_peda
         # Whatever the blackout held in the operator's SCTP queue and let through late (some
         # runs none: the leader channel is unordered, with no retransmits) was dropped, never
         # applied: (c) below. Held-up messages dropped as late: the next test.
-        # Only a release and a new press move it again, and one press is enough.
+        # Only a release and a new press move it again, and one press is enough: a press is
+        # repeated only where the link stalled again before the soft start was done (2 % loss
+        # and a congestion window that the blackout collapsed), which the guard counts as one
+        # more stale-leader stop.
+        stalls = stale_stops(control)
         await operator.press_until_engaged()
         await until(operator.following(lambda: speed(arm) > 0.1), 5.0, "the arm moves again")
-        assert operator.presses == 1
+        assert operator.presses == 1 + stale_stops(control) - stalls
         # (c) Nothing applied was stale: no message the robot took had been on its way longer
         # than the link's worst delay (25 ms) plus the robot's allowance (50 ms); and the relay
         # did what it was asked to.
