@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import collections
 import itertools
-import multiprocessing
 import time
 from collections.abc import AsyncIterator
 from multiprocessing.connection import Connection
@@ -20,6 +19,7 @@ from multiprocessing.connection import Connection
 import aiohttp
 
 from drivers.wire.channel_events import Heartbeat, decode_event, encode_event
+from sparkd.bench.load_process import under_load
 from sparkd.control.daemon import Daemon
 from sparkd.remote.peer_client import negotiate
 from sparkd.remote.peer_session import Role, open_channels, peer_connection
@@ -29,7 +29,6 @@ from sparkd.setup.remote_params import RemoteParams
 from sparkd.testing.offers import largest_offer, offer_body
 from sparkd.testing.simulated_robot import simulated_robot
 from sparkd.timing.clock import RealClock, now_us
-from sparkd.timing.idle_process import start_idle
 from sparkd.timing.stats import Samples
 
 PAIRS = 2
@@ -88,27 +87,13 @@ async def _stormed(
 ) -> tuple[dict[int, int], int]:
     """`duration_s` of the storm on the robot at `url`, counted from its first offer: the
     offers by the status they got, and the heartbeats answered."""
-    context = multiprocessing.get_context("spawn")
-    here, there = context.Pipe()
     limits = ((remote.offer_burst, remote.offer_rate_per_s),
               (remote.event_burst, remote.event_rate_per_s))  # fmt: skip
-    storm = context.Process(target=offer_storm, args=(there, url, token, *limits), daemon=True)
-    await asyncio.to_thread(start_idle, storm)  # another machine's: only on CPU time left over
-    there.close()  # only the child holds its end, so its death ends a read here
-    try:
-        ready = await asyncio.wait_for(asyncio.to_thread(here.recv), STORM_TIMEOUT_S)
-        if ready != "ready":
-            raise RuntimeError(f"the offer storm's process said {ready!r}")
-        await asyncio.sleep(WARM_UP_S)
-        daemon.control_loop.period = Samples()  # this window's periods only
-        here.send("start")
-        await asyncio.sleep(duration_s)  # the measurement's length, not a wait for an event
-        here.send("stop")
-        return await asyncio.wait_for(asyncio.to_thread(here.recv), 10.0)
-    finally:
-        storm.kill()
-        await asyncio.to_thread(storm.join)
-        here.close()
+    # Another machine's load: only on CPU time the robot leaves over.
+    window = await under_load(daemon, offer_storm, (url, token, *limits),
+                              "the offer storm's process", STORM_TIMEOUT_S, WARM_UP_S,
+                              duration_s, idle=True)  # fmt: skip
+    return window.counted
 
 
 def offer_storm(

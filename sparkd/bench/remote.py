@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import multiprocessing
 import os
 import time
 from multiprocessing.connection import Connection
@@ -30,6 +29,7 @@ from drivers.wire.channel_messages import (
     decode_leader,
     encode_leader,
 )
+from sparkd.bench.load_process import under_load
 from sparkd.remote.peer_client import negotiate
 from sparkd.remote.peer_session import Role, idle, open_channels, peer_connection
 from sparkd.remote.signalling import Signalling
@@ -258,29 +258,11 @@ async def _load(setup: Setup, duration_s: float) -> dict[str, dict[str, object]]
     camera = TestPatternCamera(*SIZES["720p"], 30.0)
     async with simulated_robot(setup, Mode.REMOTE_FGC, {"front": camera}) as (daemon, side):
         tokens = {r.value: _token(side.signalling, r) for r in Role}
-        context = multiprocessing.get_context("spawn")
-        here, there = context.Pipe()
-        args = (there, setup.model_dump_json(), side.signalling.url, tokens)
-        process = context.Process(target=_peers_process, args=args, daemon=True)
-        process.start()
-        there.close()  # only the child holds its end, so its death ends a read here
-        try:
-            ready = await asyncio.wait_for(asyncio.to_thread(here.recv), PEERS_TIMEOUT_S)
-            if ready != "ready":
-                raise RuntimeError(f"the peers' process said {ready!r}")
-            await asyncio.sleep(WARM_UP_S)
-            control = daemon.control_loop
-            control.period = Samples()  # this window's periods only
-            ticks, overruns = control.ticks, control.overruns
-            here.send("start")
-            await asyncio.sleep(duration_s)  # the measurement's length, not a wait for an event
-            here.send("stop")
-            ticks, overruns = control.ticks - ticks, control.overruns - overruns
-            counts = await asyncio.wait_for(asyncio.to_thread(here.recv), 10.0)
-        finally:
-            process.kill()
-            await asyncio.to_thread(process.join)
-            here.close()
+        args = (setup.model_dump_json(), side.signalling.url, tokens)
+        window = await under_load(daemon, _peers_process, args, "the peers' process",
+                                  PEERS_TIMEOUT_S, WARM_UP_S, duration_s)  # fmt: skip
+        control = daemon.control_loop
+    counts, ticks, overruns = window.counted, window.ticks, window.overruns
     silent = [role for role, c in counts.items() if c["frames"] == 0 or not c["seqs"]]
     if silent:
         raise RuntimeError(f"remote load bench: no video or no haptics at {', '.join(silent)}")

@@ -54,14 +54,14 @@ class RemoteSide:
         clock: Clock,
         arms: list[str],
         mode: str,
-        virtual_leader: bool = False,
         viewer: ViewerConfig | None = None,
     ) -> None:
-        """`virtual_leader`: the robot is simulated, so the viewer page may offer an operator
-        its sliders; `viewer`: the robot's backend and the arms as the page shows them."""
+        """`viewer`: the robot's backend and the arms as the page shows them (None: a robot
+        that says neither)."""
         self.mode = mode
         self.arms = arms
-        self.virtual_leader = virtual_leader
+        self.virtual_leader = viewer is not None and viewer.backend == "sim"
+        """The robot is simulated, so the viewer page may offer an operator its sliders."""
         self.clock = clock
         self.leaders = RemoteLeaders(clock, tuple(arms), params.max_leader_delay_s)
         self.gloves = {name: RemoteGlove() for name in arms}

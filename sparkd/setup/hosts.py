@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import ipaddress
 from collections.abc import Iterable
+from typing import Annotated
+
+from pydantic import AfterValidator
 
 LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
 """The names a loopback bind also answers to."""
@@ -39,6 +42,10 @@ def check_host_names(names: list[str]) -> list[str]:
             raise ValueError(f"allowed_hosts: {name!r} is not a host name or address "
                              "(without scheme or port)")  # fmt: skip
     return names
+
+
+HostNames = Annotated[list[str], AfterValidator(check_host_names)]
+"""An `allowed_hosts` setting: names or addresses without scheme or port."""
 
 
 def url_host(name: str) -> str:

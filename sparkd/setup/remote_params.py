@@ -9,7 +9,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from controllers.bounds import bounded, positive
-from sparkd.setup.hosts import check_host_names, is_loopback, is_wildcard
+from sparkd.setup.hosts import HostNames, is_loopback, is_wildcard
 
 Kbps = Annotated[int, bounded(50, 20000, "kbit/s")]
 """A video bit rate: aiortc's encoders work from a few tens of kbit/s to a few Mbit/s."""
@@ -35,7 +35,7 @@ class RemoteParams(BaseModel):
     `allow_plain_http`), and a wildcard (`0.0.0.0`, `::`) needs `allowed_hosts`."""
     port: Annotated[int, bounded(0, 65535)] = 8080
     """The server's TCP port; 0 takes a free one (the tests), kept across restarts."""
-    allowed_hosts: list[str] = []
+    allowed_hosts: HostNames = []
     """Names or addresses (no port) clients may reach the server by, besides `host` itself and,
     on a loopback bind, `localhost`, `127.0.0.1` and `::1`: a request whose `Host` header is
     none of them, with the port, is refused (403), so a web page on a rebound DNS name cannot
@@ -110,11 +110,6 @@ class RemoteParams(BaseModel):
             raise ValueError(f"{path}: no such file (leave the setting out and the daemon "
                              "makes a token at start)")  # fmt: skip
         return path
-
-    @field_validator("allowed_hosts")
-    @classmethod
-    def _names(cls, names: list[str]) -> list[str]:
-        return check_host_names(names)
 
     @model_validator(mode="after")
     def _safe(self) -> RemoteParams:

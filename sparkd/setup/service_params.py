@@ -6,10 +6,10 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, model_validator
 
 from controllers.bounds import bounded
-from sparkd.setup.hosts import check_host_names, is_loopback, is_wildcard
+from sparkd.setup.hosts import HostNames, is_loopback, is_wildcard
 
 LogLevel = Literal["debug", "info", "warning", "error"]
 
@@ -26,7 +26,7 @@ class MetricsParams(BaseModel):
     allow_remote: bool = False
     """Allow a bind off loopback: anyone who reaches the address reads the daemon's figures
     (the daemon logs a warning naming it). Only for a trusted network or behind a firewall."""
-    allowed_hosts: list[str] = []
+    allowed_hosts: HostNames = []
     """Names or addresses (no port) scrapers may reach the endpoint by, besides `host` itself
     and, on a loopback bind, `localhost`, `127.0.0.1` and `::1`: a request whose `Host` header
     is none of them, with the port, is refused (403), as the signalling does."""
@@ -35,11 +35,6 @@ class MetricsParams(BaseModel):
     refresh_s: Annotated[float, bounded(0.1, 60.0, "s")] = 1.0
     """How often the daemon hands the endpoint fresh figures [s]; scrapes between read the
     last ones, so their number costs the control loop nothing."""
-
-    @field_validator("allowed_hosts")
-    @classmethod
-    def _names(cls, names: list[str]) -> list[str]:
-        return check_host_names(names)
 
     @model_validator(mode="after")
     def _reach(self) -> MetricsParams:

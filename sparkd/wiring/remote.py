@@ -22,7 +22,7 @@ def remote_side(setup: Setup, mode: Mode, clock: Clock, backend: str) -> RemoteS
     only toward one does `sparkd operator` drive with a script unless told it is unattended."""
     arms = [m.name for m in setup.scene.arms]
     viewer = ViewerConfig.of(setup, backend)
-    return RemoteSide(setup.remote, clock, arms, mode.value, backend == "sim", viewer)
+    return RemoteSide(setup.remote, clock, arms, mode.value, viewer)
 
 
 def remote_sources(remote: RemoteSide, mode: Mode) -> tuple[dict[str, LeaderArm], dict[str, Glove]]:
